@@ -1,0 +1,332 @@
+"""`build_ragdoll`: a MuJoCo ragdoll generated from a rig and its clips, through `mujoco.MjSpec`.
+
+The method of the system we implement (Llobera et al., MIG'21): one body per kept rig joint,
+placed at the joint; capsules between joints; horizontal capsules for the hips and spine;
+boxes for the feet; mass from density x collider volume; degrees of freedom and limits from
+the range of motion of the clips (`physanim_jax.ragdoll.dof`); PD position servos per axis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from physanim_jax.ragdoll import dof
+from physanim_jax.ragdoll.config import RagdollConfig
+from physanim_jax.ragdoll.topology import Topology, analyse
+from physanim_jax.rig import quat
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError
+
+FLOOR = "floor"
+# contype/conaffinity bits: the floor collides with every body; bodies with each other only
+# when `self_collision` is on (bit 2).
+_FLOOR_BITS = (1, 0)
+_BODY_BITS = {False: (0, 1), True: (2, 3)}
+_GEOM_TYPES = {"capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "box": mujoco.mjtGeom.mjGEOM_BOX}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Collider:
+    """One body's collider, in the body frame: "capsule" (size = radius, half-length of the
+    cylinder), "sphere" (size = radius) or "box" (size = half extents), centred at `pos`, its
+    axis (capsule) or x, y, z (box) rotated by `quat` from the body frame."""
+
+    kind: str
+    pos: np.ndarray
+    quat: np.ndarray
+    size: np.ndarray
+
+    @property
+    def volume(self) -> float:
+        if self.kind == "box":
+            return float(8.0 * np.prod(self.size))
+        r, h = self.size[0], self.size[1] if self.kind == "capsule" else 0.0
+        return float(np.pi * r * r * 2.0 * h + 4.0 / 3.0 * np.pi * r**3)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Ragdoll:
+    """A generated ragdoll: the compiled model and the tables that tie it to the rig.
+
+    Index spaces: J rig joints, K bodies (kept joints, body b is MuJoCo body `body_ids[b]`),
+    H hinges (one actuator each, actuator h drives hinge h).
+
+    Attributes:
+      rig, config: what it was built from.
+      model: the compiled `mujoco.MjModel` (convert with `mujoco.mjx.put_model`).
+      xml: the MJCF text of the same model.
+      topology: kept joints, parts, tips (`ragdoll.topology.Topology`).
+      axes: [K, 3, 3] rows (swing1, swing2, twist) in each body's rest frame.
+      rom: observed range and limits per body axis (`ragdoll.dof.RangeOfMotion`).
+      rest_pos, rest_rot: [K, 3], [K, 4] each body's rest transform in its parent body.
+      colliders: per body, its `Collider`.
+      body_ids: [K] MuJoCo body ids.
+      joint_body: [J] body index of each rig joint, -1 for pruned or merged joints.
+      hinge_body, hinge_axis: [H] body index and axis (0 swing1, 1 swing2, 2 twist) per hinge.
+      qpos_adr, dof_adr: [H] addresses of each hinge in qpos / qvel.
+      lower, upper: [H] joint limits (radians).
+      kp, kd, force_limit: [H] PD gains (N m / rad, N m s / rad) and torque limits (N m).
+    """
+
+    rig: Rig
+    config: RagdollConfig
+    model: mujoco.MjModel
+    xml: str
+    topology: Topology
+    axes: np.ndarray
+    rom: dof.RangeOfMotion
+    rest_pos: np.ndarray
+    rest_rot: np.ndarray
+    colliders: tuple[Collider, ...]
+    body_ids: np.ndarray
+    joint_body: np.ndarray
+    hinge_body: np.ndarray
+    hinge_axis: np.ndarray
+    qpos_adr: np.ndarray
+    dof_adr: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    force_limit: np.ndarray
+
+    @property
+    def num_bodies(self) -> int:
+        return len(self.body_ids)
+
+    @property
+    def num_dof(self) -> int:
+        """Actuated degrees of freedom (hinges); the root's free joint adds 6 more."""
+        return len(self.hinge_body)
+
+    @property
+    def body_names(self) -> tuple[str, ...]:
+        return tuple(self.rig.joint_names[j] for j in self.topology.kept)
+
+    @property
+    def body_masses(self) -> np.ndarray:
+        return np.asarray(self.model.body_mass[self.body_ids])
+
+    @property
+    def total_mass(self) -> float:
+        return float(self.body_masses.sum())
+
+    @property
+    def hinge_names(self) -> tuple[str, ...]:
+        return tuple(f"{self.body_names[b]}_{dof.AXIS_NAMES[a]}" for b, a in zip(self.hinge_body, self.hinge_axis))
+
+    @property
+    def observed_bodies(self) -> tuple[int, ...]:
+        """Body indices observed by the policy: hips, hands, feet (their tips) and head."""
+        return self.topology.observed
+
+
+def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The shortest rotation taking unit vector a to unit vector b."""
+    c = np.cross(a, b)
+    d = float(np.dot(a, b))
+    if d < -1.0 + 1e-9:
+        perp = np.eye(3)[np.argmin(np.abs(a))]
+        axis = np.cross(a, perp)
+        return quat.from_axis_angle(axis / np.linalg.norm(axis), np.pi)
+    return quat.normalize(np.concatenate([[1.0 + d], c]))
+
+
+def _capsule(start: np.ndarray, end: np.ndarray, radius: float) -> Collider:
+    """A capsule whose total length (caps included) runs from start to end, in one frame."""
+    v = end - start
+    length = float(np.linalg.norm(v))
+    axis = v / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
+    half = 0.5 * length - radius
+    if half <= 1e-6:  # shorter than its own caps: a sphere between the two ends
+        return Collider("sphere", 0.5 * (start + end), quat.IDENTITY.copy(), np.array([radius, 0.0, 0.0]))
+    return Collider("capsule", 0.5 * (start + end), _rot_between(np.array([0.0, 0.0, 1.0]), axis), np.array([radius, half, 0.0]))
+
+
+def _colliders(topo: Topology, config: RagdollConfig) -> list[Collider]:
+    """Each body's collider by its part (see `RagdollConfig` for the rules)."""
+    out = []
+    shoulder_span = float(topo.span[[b for b, p in enumerate(topo.part) if p == "spine"]].max(initial=0.0))
+    torso_radius = max(config.torso_radius_fraction * shoulder_span, config.torso_min_radius_fraction * topo.height)
+    foot_width = config.foot_width_fraction * topo.height
+    for b, j in enumerate(topo.kept):
+        w_rot, w_pos = topo.rest_rot[j], topo.rest_pos[j]
+        to_local = quat.conj(w_rot)
+
+        def local(p):
+            return quat.rotate(to_local, p - w_pos)
+
+        tip = topo.tip[b]
+        length = float(np.linalg.norm(tip - w_pos))
+        part = topo.part[b]
+        if part in ("root", "spine") and topo.span[b] > 0:
+            if part == "root":
+                hips = [c for c in range(len(topo.kept)) if topo.parent[c] == 0 and topo.part[c] == "leg"]
+                centre = 0.5 * (w_pos + np.mean([topo.rest_pos[topo.kept[h]] for h in hips], axis=0))
+            else:
+                centre = 0.5 * (w_pos + tip)
+            radius = max(torso_radius, 0.5 * length if part == "spine" else 0.0)
+            half_span = 0.5 * max(topo.span[b], 2.0 * radius) * topo.lateral[b]
+            cap = _capsule(local(centre - half_span), local(centre + half_span), radius)
+        elif part == "foot":
+            d = tip - w_pos
+            x = np.array([d[0], d[1], 0.0]) / max(np.linalg.norm(d[:2]), 1e-9)
+            is_heel = topo.part[topo.parent[b]] != "foot"
+            heel = 0.5 * foot_width if is_heel else 0.0
+            start = w_pos - heel * x
+            end = w_pos + max(float(np.dot(d, x)), config.min_foot_length_fraction * topo.height) * x
+            min_height = config.foot_height_fraction * topo.height if is_heel else config.min_foot_height
+            height = max(w_pos[2] - topo.ground_z, min_height)
+            centre = 0.5 * (start + end)
+            centre[2] = w_pos[2] - 0.5 * height  # the box hangs from the joint down to the sole
+            box_rot = quat.from_matrix(np.stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]], axis=1))
+            size = np.array([0.5 * np.linalg.norm(end - start), 0.5 * foot_width, 0.5 * height])
+            cap = Collider("box", local(centre), quat.normalize(quat.mul(to_local, box_rot)), size)
+        else:
+            radius = config.radius if config.radius_rule == "fixed" else config.radius_fraction * length
+            radius = max(radius, config.min_radius)
+            if part == "head" and b not in topo.parent:
+                radius = max(radius, config.head_radius_fraction * topo.height)
+            cap = _capsule(np.zeros(3), local(tip), radius)
+        out.append(cap)
+    return out
+
+
+def _subtree_inertia(model: mujoco.MjModel, data: mujoco.MjData, body: int, point: np.ndarray, axis: np.ndarray) -> float:
+    """Moment of inertia (kg m^2) about the world line (point, axis) of `body`'s subtree, as posed in data."""
+    total = 0.0
+    for b in range(1, model.nbody):
+        a = b
+        while a > 0 and a != body:
+            a = model.body_parentid[a]
+        if a != body:
+            continue
+        rot = data.ximat[b].reshape(3, 3) @ quat.to_matrix(model.body_iquat[b])
+        local_axis = rot.T @ axis
+        r = data.xipos[b] - point
+        total += float(local_axis @ (model.body_inertia[b] * local_axis))
+        total += float(model.body_mass[b] * (r @ r - (r @ axis) ** 2))
+    return total
+
+
+def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = RagdollConfig()) -> Ragdoll:
+    """Generate and compile the ragdoll of `rig`, its degrees of freedom read from `motions`.
+
+    Raises `RigImportError` if there is no motion or a clip belongs to another rig.
+    """
+    if not motions:
+        raise RigImportError(rig.source, "no animation: the ragdoll's degrees of freedom come from at least one clip")
+    for m in motions:
+        if m.rotations.shape[1] != rig.num_joints:
+            raise RigImportError(m.source, f"motion has {m.rotations.shape[1]} joints, the rig {rig.num_joints}")
+    topo = analyse(rig, config)
+    rest_pos, rest_rot = dof.rest_offsets(topo)
+    h = dof.clip_rotations(topo, rest_rot, motions)
+    axes = dof.body_axes(topo, h)
+    rom = dof.range_of_motion(h, axes, config)
+    colliders = _colliders(topo, config)
+    names = [rig.joint_names[j] for j in topo.kept]
+
+    spec = mujoco.MjSpec()
+    spec.modelname = rig.name
+    spec.option.timestep = config.timestep
+    spec.option.iterations = config.solver_iterations
+    spec.option.ls_iterations = config.ls_iterations
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
+    spec.compiler.degree = False
+    floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05])
+    floor.contype, floor.conaffinity = _FLOOR_BITS
+    floor.friction = [config.friction, 0.005, 0.0001]
+
+    contype, conaffinity = _BODY_BITS[config.self_collision]
+    bodies = []
+    hinge_rows = []
+    for b in range(len(topo.kept)):
+        parent = spec.worldbody if topo.parent[b] < 0 else bodies[topo.parent[b]]
+        pos = rest_pos[b] - (np.array([0.0, 0.0, topo.ground_z]) if b == 0 else 0.0)
+        body = parent.add_body(name=names[b], pos=pos, quat=rest_rot[b])
+        if b == 0:
+            body.add_freejoint(name="root")
+        for a in range(3):
+            if rom.kept[b, a]:
+                body.add_joint(
+                    name=f"{names[b]}_{dof.AXIS_NAMES[a]}",
+                    type=mujoco.mjtJoint.mjJNT_HINGE,
+                    axis=axes[b, a],
+                    range=[rom.lower[b, a], rom.upper[b, a]],
+                    limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                    armature=config.armature,
+                )
+                hinge_rows.append((b, a))
+        c = colliders[b]
+        geom = body.add_geom(
+            name=names[b],
+            type=_GEOM_TYPES[c.kind],
+            pos=c.pos,
+            quat=c.quat,
+            size=c.size,
+            density=config.density,
+        )
+        geom.contype, geom.conaffinity = contype, conaffinity
+        geom.friction = [config.friction, 0.005, 0.0001]
+        bodies.append(body)
+        if topo.parent[b] >= 0:
+            spec.add_exclude(bodyname1=names[topo.parent[b]], bodyname2=names[b])
+
+    # Gains need the masses, so compile once without actuators and measure the rest pose.
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
+    kp, kd, force = [], [], []
+    total_mass = float(model.body_mass[body_ids].sum())
+    torque_cap = config.torque_cap_fraction * total_mass * 9.81 * topo.height
+    for b, a in hinge_rows:
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{names[b]}_{dof.AXIS_NAMES[a]}")
+        inertia = max(_subtree_inertia(model, data, body_ids[b], data.xanchor[jid], data.xaxis[jid]), config.min_inertia)
+        kp.append(config.omega**2 * inertia)
+        kd.append(2.0 * config.zeta * config.omega * inertia)
+        force.append(min(kp[-1] * config.max_torque_angle, torque_cap))
+    for (b, a), p, d, f in zip(hinge_rows, kp, kd, force):
+        name = f"{names[b]}_{dof.AXIS_NAMES[a]}"
+        act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_position(kp=p, kv=d)
+        act.ctrlrange = [rom.lower[b, a], rom.upper[b, a]]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-f, f]
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+    model = spec.compile()
+    xml = spec.to_xml()
+
+    joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{names[b]}_{dof.AXIS_NAMES[a]}") for b, a in hinge_rows]
+    joint_body = -np.ones(rig.num_joints, int)
+    joint_body[topo.kept] = np.arange(len(topo.kept))
+    hinge_body = np.array([b for b, _ in hinge_rows], int)
+    hinge_axis = np.array([a for _, a in hinge_rows], int)
+    return Ragdoll(
+        rig=rig,
+        config=config,
+        model=model,
+        xml=xml,
+        topology=topo,
+        axes=axes,
+        rom=rom,
+        rest_pos=rest_pos,
+        rest_rot=rest_rot,
+        colliders=tuple(colliders),
+        body_ids=body_ids,
+        joint_body=joint_body,
+        hinge_body=hinge_body,
+        hinge_axis=hinge_axis,
+        qpos_adr=np.array([model.jnt_qposadr[j] for j in joint_ids], int),
+        dof_adr=np.array([model.jnt_dofadr[j] for j in joint_ids], int),
+        lower=rom.lower[hinge_body, hinge_axis],
+        upper=rom.upper[hinge_body, hinge_axis],
+        kp=np.array(kp),
+        kd=np.array(kd),
+        force_limit=np.array(force),
+    )

@@ -1,0 +1,104 @@
+"""`RagdollConfig`: every rule of the procedural ragdoll generator, with its default."""
+
+from __future__ import annotations
+
+import dataclasses
+
+# Names that mark fingers, facial helpers and tool sockets in common rigs (Mixamo, CMU,
+# UE/Unity humanoids, Blender Rigify). Matched case-insensitively against joint names.
+DEFAULT_PRUNE = (
+    r"finger",
+    r"thumb",
+    r"index",
+    r"middle",
+    r"ring",
+    r"pinky",
+    r"little",
+    r"eye",
+    r"jaw",
+    r"tongue",
+    r"nub$",
+    r"end$",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class RagdollConfig:
+    """How a rig and its clips become a MuJoCo ragdoll."""
+
+    prune: tuple[str, ...] = DEFAULT_PRUNE
+    """Regexes (case-insensitive, `re.search`) of joints dropped with their whole subtree
+    (fingers, eyes...). Their extent still sizes the parent's collider (the hand)."""
+    keep: tuple[str, ...] = ()
+    """Regexes of joints never pruned or merged, overriding `prune` and `merge_length`."""
+    merge_length: float = 0.01
+    """A joint closer than this (metres) to its parent is a helper: merged into its parent."""
+    dof_threshold_deg: float = 5.0
+    """An axis is kept when its range over all clips exceeds this many degrees."""
+    limit_margin_deg: float = 10.0
+    """Each kept axis's limits are the observed range widened by this much on each side."""
+    radius_rule: str = "fraction"
+    """Limb capsule radius: "fraction" (radius_fraction x bone length) or "fixed" (radius)."""
+    radius_fraction: float = 0.18
+    """Radius / length for `radius_rule="fraction"` (MarathonController's code uses 1/7)."""
+    radius: float = 0.05
+    """Radius in metres for `radius_rule="fixed"`."""
+    min_radius: float = 0.03
+    """Lower bound on every capsule radius (short bones such as hands would vanish)."""
+    head_radius_fraction: float = 0.055
+    """The head's radius is at least this fraction of the standing height (a head End Site
+    often marks only the top of the neck's bone, not the skull)."""
+    torso_radius_fraction: float = 0.28
+    """Horizontal spine/hip capsules: radius as a fraction of the shoulder (or hip) span,
+    at least half the vertical distance to the next spine joint."""
+    torso_min_radius_fraction: float = 0.065
+    """...and at least this fraction of the standing height (narrow-shouldered rigs)."""
+    hip_span_factor: float = 1.6
+    """The hip capsule spans the distance between the hip joints times this (the pelvis is
+    wider than the hip-joint centres)."""
+    foot_zone_fraction: float = 0.12
+    """Leg bodies whose joint is lower than this fraction of the standing height are feet
+    (ankles sit at 2-8 % of the height in common rigs, knees near 28 %)."""
+    min_foot_length_fraction: float = 0.06
+    """Each foot/toe box is at least this fraction of the height long, forward from its joint."""
+    foot_width_fraction: float = 0.055
+    """Foot and toe box width as a fraction of the character's standing height."""
+    foot_height_fraction: float = 0.04
+    """The foot box (from the ankle down to the sole) is at least this fraction of the
+    standing height: rest poses often hold the foot flat with the ankle near the floor."""
+    min_foot_height: float = 0.025
+    """Smallest toe box height in metres (a toe joint at sole level)."""
+    leaf_length_fraction: float = 0.5
+    """A leaf with no End Site and nothing pruned below it extends this fraction of its
+    parent bone's length, along that bone."""
+    density: float = 1000.0
+    """kg / m^3, the same for every collider."""
+    omega: float = 40.0
+    """PD natural frequency (rad/s): stiffness = omega^2 I, damping = 2 zeta omega I, with I
+    the rest-pose moment of inertia about the axis of everything the joint moves."""
+    zeta: float = 1.0
+    """PD damping ratio."""
+    min_inertia: float = 0.05
+    """Floor on I (kg m^2) in the gain rule, so distal joints (ankles) can carry load."""
+    max_torque_angle: float = 1.0
+    """Force limit = stiffness x this angle (radians), at most `torque_cap_fraction` x
+    total mass x g x height (0.3 gives ~250 N m for a 1.7 m, 50 kg ragdoll)."""
+    torque_cap_fraction: float = 0.3
+    """See `max_torque_angle`."""
+    armature: float = 0.01
+    """Joint armature (kg m^2), which keeps light distal bodies stable at coarse timesteps."""
+    self_collision: bool = False
+    """Whether ragdoll bodies collide with each other (parent/child never do). Off by default
+    because every collision pair costs MJX time; the floor always collides."""
+    timestep: float = 0.005
+    """Physics timestep in seconds written into the model (the env may override)."""
+    solver_iterations: int = 4
+    """Constraint solver iterations (MJX cost grows with them)."""
+    ls_iterations: int = 8
+    """Line-search iterations of the solver."""
+    friction: float = 1.0
+    """Sliding friction of every geom."""
+
+    def __post_init__(self):
+        if self.radius_rule not in ("fraction", "fixed"):
+            raise ValueError(f"radius_rule must be 'fraction' or 'fixed', got {self.radius_rule!r}")

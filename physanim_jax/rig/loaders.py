@@ -1,0 +1,86 @@
+"""One entry point for every rig format: `load(rig_path, motion_paths)`."""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Sequence
+
+import numpy as np
+
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError
+
+USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+
+
+def detect_format(path: str | os.PathLike) -> str:
+    """"bvh", "usd" or "deepmimic" from the suffix (and, for .txt/.json, the content)."""
+    path = str(path)
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix == ".bvh":
+        return "bvh"
+    if suffix in USD_SUFFIXES:
+        return "usd"
+    if suffix in (".txt", ".json"):
+        return "deepmimic"
+    raise RigImportError(path, f"unknown rig format {suffix!r}; expected .bvh, {', '.join(USD_SUFFIXES)} or a DeepMimic .txt")
+
+
+def is_deepmimic_motion(path: str | os.PathLike) -> bool:
+    """Whether a DeepMimic file is a motion clip ("Frames") rather than a character ("Skeleton")."""
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "Frames" in data
+
+
+def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] = (), scale: float | None = None) -> tuple[Rig, list[Motion]]:
+    """Read a rig and its clips.
+
+    Args:
+      rig_path: a BVH file, a USD stage (.usd/.usda/.usdc/.usdz), or a DeepMimic character file.
+      motion_paths: extra clips of the same rig, in the rig's format. BVH and USD rig files
+        contribute their own animation first; a DeepMimic character needs its clips here.
+      scale: metres per file unit; None reads it from the file or guesses from the height.
+
+    Returns:
+      (rig, motions), in metres and Z-up. Raises `RigImportError` naming the file and the
+      problem, including a clip whose joints do not match the rig.
+    """
+    fmt = detect_format(rig_path)
+    if fmt == "bvh":
+        from physanim_jax.rig import bvh
+
+        rig, first = bvh.load_bvh(rig_path, scale=scale)
+        motions = [first]
+        for p in motion_paths:
+            other_rig, m = bvh.load_bvh(p, scale=rig.source_info["scale"])
+            check_same_rig(rig, other_rig, p)
+            motions.append(m)
+    elif fmt == "usd":
+        from physanim_jax.rig import usd
+
+        rig, motions = usd.load_usd(rig_path, scale=scale)
+        for p in motion_paths:
+            other_rig, more = usd.load_usd(p, scale=scale)
+            check_same_rig(rig, other_rig, p)
+            motions.extend(more)
+    else:
+        from physanim_jax.rig import deepmimic
+
+        if is_deepmimic_motion(rig_path):
+            raise RigImportError(rig_path, "this is a DeepMimic motion clip; pass the character file (e.g. humanoid3d.txt) as the rig and the clip as a motion")
+        rig, motions = deepmimic.load_deepmimic(rig_path, list(motion_paths))
+    if not motions:
+        raise RigImportError(rig_path, "no animation: the rig needs at least one motion clip to derive its degrees of freedom")
+    return rig, motions
+
+
+def check_same_rig(rig: Rig, other: Rig, path: str | os.PathLike) -> None:
+    """Raise unless `other` has the same joints and hierarchy as `rig`."""
+    if other.joint_names != rig.joint_names or not np.array_equal(other.parents, rig.parents):
+        missing = sorted(set(rig.joint_names) ^ set(other.joint_names))
+        detail = f"joints differ: {missing[:6]}" if missing else "joint order or hierarchy differs"
+        raise RigImportError(path, f"motion is for another rig than {rig.source} ({detail})")

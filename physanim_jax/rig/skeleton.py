@@ -1,0 +1,239 @@
+"""`Rig` and `Motion`: the one skeleton representation every importer produces.
+
+Conventions, stated once for the whole package:
+- Units are metres, the world is Z-up (MuJoCo's), gravity is -Z.
+- Quaternions are (w, x, y, z) (see `physanim_jax.rig.quat`).
+- Joints are in topological order: `parents[j] < j`, the root is joint 0 with parent -1.
+- A joint's local transform maps its own frame into its parent's frame:
+  `x_parent = translation + rotate(rotation, x_joint)`. The root's "parent" is the world.
+- `Motion.rotations` are full local rotations (they include the rest rotation), as
+  BVH channels and USD `ComputeJointLocalTransforms` give them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping
+
+import numpy as np
+
+from physanim_jax.rig import quat
+
+
+class RigImportError(ValueError):
+    """A rig or motion file that cannot be read; the message names the file and the problem."""
+
+    def __init__(self, path: Any, problem: str, where: str | None = None):
+        self.path = str(path)
+        self.problem = problem
+        self.where = where
+        loc = f" ({where})" if where else ""
+        super().__init__(f"{self.path}{loc}: {problem}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Rig:
+    """A skeleton in its rest pose.
+
+    Attributes:
+      name: character name (file stem unless the format names it).
+      joint_names: [J] unique names.
+      parents: [J] int parent index, -1 for the root, `parents[j] < j`.
+      offsets: [J, 3] rest local translation in the parent frame (metres); the root's is
+        its rest world position.
+      rest_rotations: [J, 4] rest local rotation (w, x, y, z).
+      end_sites: joint index -> [3] tip offset in that joint's frame (BVH End Sites, or a
+        tip derived from the format's shapes); the ragdoll uses them to size leaf bodies.
+      source: path of the file it came from.
+      source_format: "bvh", "usd" or "deepmimic".
+      source_info: what a writer needs to write back in the source's own conventions
+        (channel orders, scale, up axis, prim paths...). Format-specific, read-only.
+    """
+
+    name: str
+    joint_names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    rest_rotations: np.ndarray
+    end_sites: Mapping[int, np.ndarray]
+    source: str = ""
+    source_format: str = ""
+    source_info: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        n = len(self.joint_names)
+        parents = np.asarray(self.parents, dtype=np.int64)
+        if n == 0:
+            raise RigImportError(self.source, "skeleton has no joints")
+        if parents.shape != (n,) or parents[0] != -1 or np.any(parents[1:] >= np.arange(1, n)) or np.any(parents[1:] < 0):
+            raise ValueError(f"{self.source}: parents must be topologically ordered with a single root at 0")
+        if len(set(self.joint_names)) != n:
+            raise RigImportError(self.source, "joint names are not unique")
+        object.__setattr__(self, "parents", parents)
+        object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64).reshape(n, 3))
+        object.__setattr__(self, "rest_rotations", quat.normalize(np.asarray(self.rest_rotations).reshape(n, 4)))
+        object.__setattr__(self, "end_sites", {int(k): np.asarray(v, dtype=np.float64) for k, v in self.end_sites.items()})
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    def index(self, name: str) -> int:
+        """Index of the joint called `name`."""
+        try:
+            return self.joint_names.index(name)
+        except ValueError:
+            raise KeyError(f"rig {self.name!r} has no joint {name!r}") from None
+
+    def children(self, j: int) -> list[int]:
+        """Direct children of joint j, in index order."""
+        return [int(c) for c in np.nonzero(self.parents == j)[0]]
+
+    def rest_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World (positions [J, 3], rotations [J, 4]) of the rest pose."""
+        return forward_kinematics(self, self.rest_rotations, self.offsets)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Motion:
+    """An animation clip of a `Rig`, sampled uniformly.
+
+    Attributes:
+      name: clip name.
+      fps: frames per second.
+      translations: [T, J, 3] local translations (the root's is its world position).
+        Joints that the source does not animate carry their rest offset.
+      rotations: [T, J, 4] full local rotations (w, x, y, z).
+      cyclic: whether the clip loops (DeepMimic "wrap"); BVH and USD do not say, so False.
+      source: path of the file it came from.
+    """
+
+    name: str
+    fps: float
+    translations: np.ndarray
+    rotations: np.ndarray
+    cyclic: bool = False
+    source: str = ""
+
+    def __post_init__(self):
+        tr = np.asarray(self.translations, dtype=np.float64)
+        rot = np.asarray(self.rotations, dtype=np.float64)
+        if tr.ndim != 3 or tr.shape[-1] != 3 or rot.shape != tr.shape[:2] + (4,):
+            raise ValueError(f"{self.source}: translations [T, J, 3] and rotations [T, J, 4] disagree: {tr.shape} {rot.shape}")
+        if tr.shape[0] == 0:
+            raise RigImportError(self.source, "motion has no frames")
+        if not (np.all(np.isfinite(tr)) and np.all(np.isfinite(rot))):
+            frame = int(np.nonzero(~(np.isfinite(tr).all(axis=(1, 2)) & np.isfinite(rot).all(axis=(1, 2))))[0][0])
+            raise RigImportError(self.source, "non-finite (NaN or inf) values", where=f"frame {frame}")
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise RigImportError(self.source, f"frame rate must be positive, got {self.fps}")
+        object.__setattr__(self, "translations", tr)
+        object.__setattr__(self, "rotations", quat.normalize(rot))
+
+    @property
+    def num_frames(self) -> int:
+        return self.translations.shape[0]
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first frame to the last."""
+        return (self.num_frames - 1) / self.fps
+
+    @property
+    def root_positions(self) -> np.ndarray:
+        """[T, 3] world position of the root joint."""
+        return self.translations[:, 0]
+
+    def replace(self, **changes) -> "Motion":
+        return dataclasses.replace(self, **changes)
+
+
+def forward_kinematics(rig: Rig, rotations: np.ndarray, translations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World joint positions [..., J, 3] and rotations [..., J, 4] from local transforms.
+
+    `rotations` is [..., J, 4] and `translations` [..., J, 3] (or [J, 3], broadcast).
+    """
+    rotations = np.asarray(rotations, dtype=np.float64)
+    translations = np.broadcast_to(np.asarray(translations, dtype=np.float64), rotations.shape[:-1] + (3,))
+    pos = np.empty(rotations.shape[:-1] + (3,))
+    rot = np.empty(rotations.shape)
+    for j, p in enumerate(rig.parents):
+        if p < 0:
+            pos[..., j, :] = translations[..., j, :]
+            rot[..., j, :] = rotations[..., j, :]
+        else:
+            pos[..., j, :] = pos[..., p, :] + quat.rotate(rot[..., p, :], translations[..., j, :])
+            rot[..., j, :] = quat.mul(rot[..., p, :], rotations[..., j, :])
+    return pos, rot
+
+
+def motion_fk(rig: Rig, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    """World joint positions [T, J, 3] and rotations [T, J, 4] of every frame of a clip."""
+    return forward_kinematics(rig, motion.rotations, motion.translations)
+
+
+def resample_times(times: np.ndarray, translations: np.ndarray, rotations: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sample a clip given at increasing `times` [T] uniformly at `fps` over the same span.
+
+    Linear interpolation for translations, slerp for rotations. Returns
+    (translations [T', J, 3], rotations [T', J, 4]).
+    """
+    times = np.asarray(times, dtype=np.float64)
+    if times.ndim != 1 or times.shape[0] != translations.shape[0] or np.any(np.diff(times) <= 0):
+        raise ValueError("resample_times needs strictly increasing times, one per frame")
+    span = times[-1] - times[0]
+    n = int(np.floor(span * fps + 1e-6)) + 1
+    new_t = times[0] + np.arange(n) / fps
+    if len(times) == 1:
+        return translations[:1].copy(), rotations[:1].copy()
+    idx = np.clip(np.searchsorted(times, new_t, side="right") - 1, 0, len(times) - 2)
+    frac = np.clip((new_t - times[idx]) / (times[idx + 1] - times[idx]), 0.0, 1.0)
+    tr = translations[idx] + frac[:, None, None] * (translations[idx + 1] - translations[idx])
+    rot = quat.slerp(rotations[idx], rotations[idx + 1], np.broadcast_to(frac[:, None], (n, rotations.shape[1])))
+    return tr, rot
+
+
+def resample(motion: Motion, fps: float) -> Motion:
+    """The same clip sampled uniformly at another frame rate (same start and span)."""
+    times = np.arange(motion.num_frames) / motion.fps
+    tr, rot = resample_times(times, motion.translations, motion.rotations, fps)
+    return motion.replace(fps=float(fps), translations=tr, rotations=rot)
+
+
+def change_basis(rig: Rig, motions: list[Motion], basis: np.ndarray, scale: float = 1.0) -> tuple[Rig, list[Motion]]:
+    """Express a rig and its motions in another world frame and unit.
+
+    `basis` is the quaternion taking source-world vectors to target-world vectors (e.g.
+    `quat.Y_UP_TO_Z_UP`); `scale` multiplies lengths (source unit -> metres). Every local
+    frame is conjugated by `basis`, so FK in the new frame is `basis` applied to the old FK.
+    """
+    inv = quat.conj(basis)
+
+    def conj_rot(q):
+        return quat.mul(quat.mul(basis, q), inv)
+
+    new_rig = dataclasses.replace(
+        rig,
+        offsets=quat.rotate(basis, rig.offsets) * scale,
+        rest_rotations=conj_rot(rig.rest_rotations),
+        end_sites={j: quat.rotate(basis, v) * scale for j, v in rig.end_sites.items()},
+    )
+    new_motions = [
+        m.replace(translations=quat.rotate(basis, m.translations) * scale, rotations=conj_rot(m.rotations)) for m in motions
+    ]
+    return new_rig, new_motions
+
+
+def auto_scale(rest_positions: np.ndarray, end_sites_world: np.ndarray | None = None, target_height: float = 1.7) -> float:
+    """A unit guess from a skeleton's height: the power of ten (or the CMU unit) that makes it human-sized.
+
+    Candidates are metres, centimetres, millimetres, inches, and the CMU "mocap unit"
+    (0.0564 m, whose standing skeleton is ~30 units tall). The candidate whose
+    height is closest to `target_height` (in log space) wins.
+    """
+    pts = rest_positions if end_sites_world is None else np.concatenate([rest_positions, end_sites_world])
+    height = float(np.ptp(pts, axis=0).max())
+    if not np.isfinite(height) or height <= 0:
+        return 1.0
+    candidates = np.array([1.0, 0.01, 0.001, 0.0254, 0.056444])
+    return float(candidates[np.argmin(np.abs(np.log(height * candidates / target_height)))])
