@@ -1,0 +1,62 @@
+"""The `physanim` command line."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from physanim_jax.assets import DEFAULT_CHARACTER
+
+
+def _ragdoll(args: argparse.Namespace) -> int:
+    from physanim_jax.io import atomic_write_text
+    from physanim_jax.ragdoll import RagdollConfig, build_ragdoll
+    from physanim_jax.ragdoll.report import format_report
+    from physanim_jax.rig import load
+
+    rig, motions = load(args.rig, args.motion, scale=args.scale)
+    overrides = {
+        "dof_threshold_deg": args.threshold,
+        "limit_margin_deg": args.margin,
+        "radius_rule": args.radius_rule,
+        "self_collision": args.self_collision,
+    }
+    config = dataclasses.replace(RagdollConfig(), **{k: v for k, v in overrides.items() if v is not None})
+    ragdoll = build_ragdoll(rig, motions, config)
+    print(format_report(ragdoll, motions))
+    if args.out:
+        atomic_write_text(args.out, ragdoll.xml)
+        print(f"\nWrote {args.out}")
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    rd = sub.add_parser("ragdoll", help="generate a MuJoCo ragdoll from a rig and its clips, print its report, write its MJCF")
+    rd.add_argument("rig", nargs="?", default=str(DEFAULT_CHARACTER), help="BVH, USD (.usd/.usda/.usdc/.usdz) or DeepMimic character file (default: the bundled CMU walk)")
+    rd.add_argument("--motion", action="append", default=[], metavar="CLIP", help="extra clip of the same rig (repeatable; required for DeepMimic)")
+    rd.add_argument("--out", metavar="XML", help="write the MJCF here")
+    rd.add_argument("--scale", type=float, help="metres per file unit (default: from the file or the skeleton's height)")
+    rd.add_argument("--threshold", type=float, help="keep an axis whose range exceeds this many degrees (default 5)")
+    rd.add_argument("--margin", type=float, help="widen each axis's limits by this many degrees per side (default 10)")
+    rd.add_argument("--radius-rule", choices=("fraction", "fixed"), help="limb capsule radius rule (default fraction)")
+    rd.add_argument("--self-collision", action="store_true", default=None, help="let ragdoll bodies collide with each other")
+    rd.set_defaults(func=_ragdoll)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from physanim_jax.rig import RigImportError
+
+    args = make_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (RigImportError, FileNotFoundError, PermissionError, IsADirectoryError) as e:
+        print(f"physanim {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

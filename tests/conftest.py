@@ -1,0 +1,11 @@
+"""Suite-wide setup: JAX's persistent compilation cache, so MJX compiles once per machine."""
+
+import os
+from pathlib import Path
+
+import jax
+
+_CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "physanim-jax" / "jax"
+jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
