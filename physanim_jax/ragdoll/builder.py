@@ -116,12 +116,17 @@ class Ragdoll:
 
     @property
     def hinge_names(self) -> tuple[str, ...]:
-        return tuple(f"{self.body_names[b]}_{dof.AXIS_NAMES[a]}" for b, a in zip(self.hinge_body, self.hinge_axis))
+        return tuple(hinge_name(self.body_names[b], a) for b, a in zip(self.hinge_body, self.hinge_axis))
 
     @property
     def observed_bodies(self) -> tuple[int, ...]:
         """Body indices observed by the policy: hips, hands, feet (their tips) and head."""
         return self.topology.observed
+
+
+def hinge_name(body_name: str, axis: int) -> str:
+    """The MuJoCo joint and actuator name of a body's hinge, e.g. "LeftKnee_swing1"."""
+    return f"{body_name}_{dof.AXIS_NAMES[axis]}"
 
 
 def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -254,7 +259,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
         for a in range(3):
             if rom.kept[b, a]:
                 body.add_joint(
-                    name=f"{names[b]}_{dof.AXIS_NAMES[a]}",
+                    name=hinge_name(names[b], a),
                     type=mujoco.mjtJoint.mjJNT_HINGE,
                     axis=axes[b, a],
                     range=[rom.lower[b, a], rom.upper[b, a]],
@@ -286,13 +291,13 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     total_mass = float(model.body_mass[body_ids].sum())
     torque_cap = config.torque_cap_fraction * total_mass * 9.81 * topo.height
     for b, a in hinge_rows:
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{names[b]}_{dof.AXIS_NAMES[a]}")
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a))
         inertia = max(_subtree_inertia(model, data, body_ids[b], data.xanchor[jid], data.xaxis[jid]), config.min_inertia)
         kp.append(config.omega**2 * inertia)
         kd.append(2.0 * config.zeta * config.omega * inertia)
         force.append(min(kp[-1] * config.max_torque_angle, torque_cap))
     for (b, a), p, d, f in zip(hinge_rows, kp, kd, force):
-        name = f"{names[b]}_{dof.AXIS_NAMES[a]}"
+        name = hinge_name(names[b], a)
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=p, kv=d)
         act.ctrlrange = [rom.lower[b, a], rom.upper[b, a]]
@@ -302,7 +307,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     model = spec.compile()
     xml = spec.to_xml()
 
-    joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{names[b]}_{dof.AXIS_NAMES[a]}") for b, a in hinge_rows]
+    joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a)) for b, a in hinge_rows]
     joint_body = -np.ones(rig.num_joints, int)
     joint_body[topo.kept] = np.arange(len(topo.kept))
     hinge_body = np.array([b for b, _ in hinge_rows], int)
