@@ -2,12 +2,22 @@
 
 Every quaternion here is (w, x, y, z), MuJoCo's order, and broadcasts over leading
 axes. Formats with another order (USD's numpy view, glTF, scipy) are converted at the
-importer boundary, never in between.
+importer boundary, never in between. `mul`, `conj` and `rotate` also take JAX arrays (and
+tracers), so device code uses the same functions.
 """
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+
+def _xp(*arrays):
+    """jax.numpy if any argument is a JAX array or tracer, else NumPy in float64."""
+    if any(isinstance(a, jax.Array) for a in arrays):
+        return jnp, [jnp.asarray(a) for a in arrays]
+    return np, [np.asarray(a, dtype=np.float64) for a in arrays]
 
 _AXES = {"X": np.array([1.0, 0.0, 0.0]), "Y": np.array([0.0, 1.0, 0.0]), "Z": np.array([0.0, 0.0, 1.0])}
 
@@ -23,9 +33,10 @@ def normalize(q: np.ndarray) -> np.ndarray:
 
 def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b (apply b, then a)."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
-    return np.stack(
+    xp, (a, b) = _xp(a, b)
+    aw, ax, ay, az = xp.moveaxis(a, -1, 0)
+    bw, bx, by, bz = xp.moveaxis(b, -1, 0)
+    return xp.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,
             aw * bx + ax * bw + ay * bz - az * by,
@@ -38,17 +49,16 @@ def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def conj(q: np.ndarray) -> np.ndarray:
     """Conjugate, the inverse of a unit quaternion."""
-    q = np.asarray(q, dtype=np.float64)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    xp, (q,) = _xp(q)
+    return q * xp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors v [..., 3] by unit quaternions q [..., 4]."""
-    q = np.asarray(q, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
+    xp, (q, v) = _xp(q, v)
     w, u = q[..., :1], q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * xp.cross(u, v)
+    return v + w * t + xp.cross(u, t)
 
 
 def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:

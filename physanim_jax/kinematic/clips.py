@@ -1,0 +1,148 @@
+"""Clip playback, the simplest kinematic controller: the reference character's pose per control step.
+
+Host side, once: `make_clip_library` resamples every clip at the control rate and maps each
+frame to ragdoll qpos / qvel (`physanim_jax.ragdoll.mapping`), padded into one array.
+Device side, pure JAX (vmappable, jittable): `playback_reset`, `playback_step`,
+`playback_pose`, `playback_done` over an explicit `PlaybackState`.
+
+Looping: a cyclic clip's last frame is its first frame's pose, so it plays frames 0..T-2 and
+then continues at frame 0 with its root moved by the clip's per-cycle displacement and turn
+(an SE(2) element), so the character keeps walking forward instead of jumping back.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.ragdoll.mapping import motion_to_qpos
+from physanim_jax.rig import quat
+from physanim_jax.rig.skeleton import Motion, resample
+
+
+class ClipLibrary(struct.PyTreeNode):
+    """Every clip sampled at the control rate, as ragdoll coordinates.
+
+    Attributes:
+      qpos: [C, T, nq] per clip and frame (clips shorter than T repeat their last frame).
+      qvel: [C, T, nv] finite differences of qpos (MuJoCo's convention: the root's linear
+        velocity in world, its angular velocity in the root's frame).
+      num_frames: [C] frames of each clip.
+      cyclic: [C] whether each clip loops.
+      cycle: [C, 3] (dx, dy, dyaw) per-cycle root displacement of cyclic clips, in the frame of
+        the clip's first root heading.
+      dt: seconds between frames (the control step).
+    """
+
+    qpos: jax.Array
+    qvel: jax.Array
+    num_frames: jax.Array
+    cyclic: jax.Array
+    cycle: jax.Array
+    dt: float = struct.field(pytree_node=False)
+
+
+class PlaybackState(NamedTuple):
+    """Where the reference character is: clip, frame, and the SE(2) offset (x, y, yaw) of its root."""
+
+    clip: jax.Array
+    frame: jax.Array
+    offset: jax.Array
+
+
+def yaw_of(q: np.ndarray) -> np.ndarray:
+    """Heading about world Z of (w, x, y, z) quaternions [..., 4]."""
+    w, x, y, z = (q[..., i] for i in range(4))
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _cycle(qpos: np.ndarray) -> np.ndarray:
+    """(dx, dy, dyaw) taking the first root pose to the last, in the first heading's frame."""
+    yaw0, yaw1 = yaw_of(qpos[0, 3:7]), yaw_of(qpos[-1, 3:7])
+    d = qpos[-1, :2] - qpos[0, :2]
+    c, s = np.cos(-yaw0), np.sin(-yaw0)
+    return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], np.angle(np.exp(1j * (yaw1 - yaw0)))])
+
+
+def make_clip_library(ragdoll: Ragdoll, motions: Sequence[Motion], dt: float) -> ClipLibrary:
+    """Resample `motions` at 1/dt and convert them to ragdoll qpos/qvel (host side, NumPy)."""
+    if not motions:
+        raise ValueError("clip playback needs at least one motion")
+    model = ragdoll.model
+    qposes, qvels = [], []
+    for m in motions:
+        q = motion_to_qpos(ragdoll, resample(m, 1.0 / dt))
+        if len(q) < 2:
+            raise ValueError(f"{m.source}: clip {m.name!r} is shorter than two control steps ({dt} s)")
+        v = np.zeros((len(q), model.nv))
+        for t in range(len(q) - 1):
+            mujoco.mj_differentiatePos(model, v[t], dt, q[t], q[t + 1])
+        v[-1] = v[0] if m.cyclic else v[-2]
+        qposes.append(q)
+        qvels.append(v)
+    length = max(len(q) for q in qposes)
+
+    def pad(a):
+        return np.concatenate([a, np.repeat(a[-1:], length - len(a), axis=0)])
+
+    return ClipLibrary(
+        qpos=jnp.asarray(np.stack([pad(q) for q in qposes]), jnp.float32),
+        qvel=jnp.asarray(np.stack([pad(v) for v in qvels]), jnp.float32),
+        num_frames=jnp.asarray([len(q) for q in qposes], jnp.int32),
+        cyclic=jnp.asarray([m.cyclic for m in motions]),
+        cycle=jnp.asarray(np.stack([_cycle(q) if m.cyclic else np.zeros(3) for q, m in zip(qposes, motions)]), jnp.float32),
+        dt=float(dt),
+    )
+
+
+def _last_start(library: ClipLibrary, clip: jax.Array) -> jax.Array:
+    """The last frame a reset may start on: one before the end (cyclic: before the repeat)."""
+    return library.num_frames[clip] - 2
+
+
+def playback_reset(library: ClipLibrary, key: jax.Array) -> PlaybackState:
+    """A random clip at a random frame (reference state initialisation), no root offset."""
+    key_clip, key_frame = jax.random.split(key)
+    clip = jax.random.randint(key_clip, (), 0, library.num_frames.shape[0])
+    frame = jax.random.randint(key_frame, (), 0, _last_start(library, clip) + 1)
+    return PlaybackState(clip=clip, frame=frame, offset=jnp.zeros(3, jnp.float32))
+
+
+def _compose(a: jax.Array, b: jax.Array) -> jax.Array:
+    """SE(2) product a * b of (x, y, yaw) elements."""
+    c, s = jnp.cos(a[2]), jnp.sin(a[2])
+    return jnp.stack([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
+
+
+def playback_step(library: ClipLibrary, state: PlaybackState) -> PlaybackState:
+    """One control step on: cyclic clips wrap with their root carried forward, others hold their last frame."""
+    nxt = state.frame + 1
+    wrap = library.cyclic[state.clip] & (nxt >= library.num_frames[state.clip] - 1)
+    frame = jnp.where(wrap, 0, jnp.minimum(nxt, library.num_frames[state.clip] - 1))
+    offset = jnp.where(wrap, _compose(state.offset, library.cycle[state.clip]), state.offset)
+    return PlaybackState(clip=state.clip, frame=frame, offset=offset)
+
+
+def playback_done(library: ClipLibrary, state: PlaybackState) -> jax.Array:
+    """Whether a non-cyclic clip has reached its last frame."""
+    return ~library.cyclic[state.clip] & (state.frame >= library.num_frames[state.clip] - 1)
+
+
+def playback_pose(library: ClipLibrary, state: PlaybackState) -> tuple[jax.Array, jax.Array]:
+    """The reference ragdoll's (qpos [nq], qvel [nv]) with the root offset applied."""
+    qpos = library.qpos[state.clip, state.frame]
+    qvel = library.qvel[state.clip, state.frame]
+    c, s, yaw = jnp.cos(state.offset[2]), jnp.sin(state.offset[2]), state.offset[2]
+    rot = jnp.array([[c, -s], [s, c]])
+    root_xy = rot @ qpos[:2] + state.offset[:2]
+    turn = jnp.array([jnp.cos(0.5 * yaw), 0.0, 0.0, jnp.sin(0.5 * yaw)])
+    root_quat = quat.mul(turn, qpos[3:7])
+    qpos = qpos.at[:2].set(root_xy).at[3:7].set(root_quat)
+    qvel = qvel.at[:2].set(rot @ qvel[:2])  # the angular part is in the root frame: unchanged
+    return qpos, qvel
