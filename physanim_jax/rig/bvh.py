@@ -46,9 +46,12 @@ class _Tokens:
     def number(self, what: str) -> float:
         tok = self.next(what)
         try:
-            return float(tok)
+            value = float(tok)
         except ValueError:
             self.fail(f"expected a number for {what}, found {tok!r}", back=1)
+        if not np.isfinite(value):
+            self.fail(f"non-finite value {tok!r} for {what}", back=1)
+        return value
 
     def line(self, back: int = 0) -> int:
         i = min(max(self.pos - back, 0), len(self.items) - 1)
@@ -156,7 +159,7 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, up_axis: str =
     """
     path = str(path)
     try:
-        with open(path, encoding="utf-8", errors="replace") as f:
+        with open(path, encoding="utf-8-sig", errors="replace") as f:
             text = f.read()
     except OSError as e:
         raise RigImportError(path, f"cannot read file: {e.strerror}") from None

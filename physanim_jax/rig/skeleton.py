@@ -125,6 +125,10 @@ class Motion:
         if not (np.all(np.isfinite(tr)) and np.all(np.isfinite(rot))):
             frame = int(np.nonzero(~(np.isfinite(tr).all(axis=(1, 2)) & np.isfinite(rot).all(axis=(1, 2))))[0][0])
             raise RigImportError(self.source, "non-finite (NaN or inf) values", where=f"frame {frame}")
+        norms = np.linalg.norm(rot, axis=-1)
+        if np.any(norms < 1e-9):
+            frame, joint = (int(i[0]) for i in np.nonzero(norms < 1e-9))
+            raise RigImportError(self.source, f"zero-length rotation quaternion for joint {joint}", where=f"frame {frame}")
         if not (np.isfinite(self.fps) and self.fps > 0):
             raise RigImportError(self.source, f"frame rate must be positive, got {self.fps}")
         object.__setattr__(self, "translations", tr)
