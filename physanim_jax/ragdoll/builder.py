@@ -39,6 +39,17 @@ class Collider:
     quat: np.ndarray
     size: np.ndarray
 
+    def lowest_z(self, body_pos: np.ndarray, body_rot: np.ndarray) -> float:
+        """World z of the collider's lowest point, with its body at (body_pos, body_rot)."""
+        centre = body_pos + quat.rotate(body_rot, self.pos)
+        rot = quat.mul(body_rot, self.quat)
+        if self.kind == "box":
+            corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * self.size
+            return float((centre + quat.rotate(rot, corners))[:, 2].min())
+        half = self.size[1] if self.kind == "capsule" else 0.0
+        axis_z = abs(quat.rotate(rot, np.array([0.0, 0.0, 1.0]))[2])
+        return float(centre[2] - half * axis_z - self.size[0])
+
     @property
     def volume(self) -> float:
         if self.kind == "box":
@@ -209,7 +220,7 @@ def _subtree_inertia(model: mujoco.MjModel, data: mujoco.MjData, body: int, poin
             a = model.body_parentid[a]
         if a != body:
             continue
-        rot = data.ximat[b].reshape(3, 3) @ quat.to_matrix(model.body_iquat[b])
+        rot = data.ximat[b].reshape(3, 3)  # the inertial frame: body_iquat is already in it
         local_axis = rot.T @ axis
         r = data.xipos[b] - point
         total += float(local_axis @ (model.body_inertia[b] * local_axis))
@@ -234,6 +245,8 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     rom = dof.range_of_motion(h, axes, config)
     colliders = _colliders(topo, config)
     names = [rig.joint_names[j] for j in topo.kept]
+    # The rest pose stands on the floor: its lowest collider point at z = 0.
+    lowest = min(c.lowest_z(topo.rest_pos[j], topo.rest_rot[j]) for c, j in zip(colliders, topo.kept))
 
     spec = mujoco.MjSpec()
     spec.modelname = rig.name
@@ -252,7 +265,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     hinge_rows = []
     for b in range(len(topo.kept)):
         parent = spec.worldbody if topo.parent[b] < 0 else bodies[topo.parent[b]]
-        pos = rest_pos[b] - (np.array([0.0, 0.0, topo.ground_z]) if b == 0 else 0.0)
+        pos = rest_pos[b] - (np.array([0.0, 0.0, lowest]) if b == 0 else 0.0)
         body = parent.add_body(name=names[b], pos=pos, quat=rest_rot[b])
         if b == 0:
             body.add_freejoint(name="root")
@@ -285,7 +298,14 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     # Gains need the masses, so compile once without actuators and measure the rest pose.
     model = spec.compile()
     data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
+    mujoco.mj_forward(model, data)
+    if config.self_collision:
+        # Wide torso colliders reach past their children: pairs that touch in the rest pose
+        # would start in deep contact, so they never collide (like parent and child).
+        touching = {tuple(sorted(int(model.geom_bodyid[g]) for g in data.contact[i].geom)) for i in range(data.ncon)}
+        for a, b in sorted(touching):
+            if a > 0 and b > 0 and model.body_parentid[b] != a:
+                spec.add_exclude(bodyname1=model.body(a).name, bodyname2=model.body(b).name)
     body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
     kp, kd, force = [], [], []
     total_mass = float(model.body_mass[body_ids].sum())

@@ -203,8 +203,14 @@ def analyse(rig: Rig, config: RagdollConfig) -> Topology:
             if rest_pos[kept[s], 2] - ground_z < config.foot_zone_fraction * height:
                 part[s] = "foot"
 
+    def first_apart(b: int) -> int:
+        """The first body down b's branch not at its parent's position (unmerged helpers)."""
+        while children[b] and np.linalg.norm(rest_pos[kept[b]] - rest_pos[kept[parent[b]]]) < 1e-6:
+            b = int(primary[b])
+        return b
+
     def lateral_axis(a: int, c: int) -> tuple[np.ndarray, float]:
-        v = rest_pos[kept[a]] - rest_pos[kept[c]]
+        v = rest_pos[kept[first_apart(a)]] - rest_pos[kept[first_apart(c)]]
         return v / max(np.linalg.norm(v), 1e-9), float(np.linalg.norm(v))
 
     if len(arms) >= 2:
