@@ -6,8 +6,8 @@ import mujoco
 import pytest
 
 from physanim_jax.cli import main
+from shared_data import DATA
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
 def test_ragdoll_default_character_report_and_mjcf(tmp_path, capsys):

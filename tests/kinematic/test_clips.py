@@ -11,8 +11,8 @@ import pytest
 from physanim_jax.kinematic import make_clip_library, playback_done, playback_pose, playback_reset, playback_step
 from physanim_jax.ragdoll import build_ragdoll, motion_to_qpos
 from physanim_jax.rig import load, resample
+from shared_data import DATA
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 DT = 1.0 / 30.0
 
 

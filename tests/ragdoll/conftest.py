@@ -16,8 +16,8 @@ import pytest
 import physanim_jax.rig as rig_api
 from physanim_jax.ragdoll import Ragdoll, RagdollConfig, build_ragdoll
 from physanim_jax.rig.skeleton import Motion, Rig
+from shared_data import DATA
 
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 NAMES = ("cmu", "deepmimic", "cesium")
 
 
@@ -40,29 +40,24 @@ class Character:
         return b
 
 
-def _data_dir() -> Path:
-    assert DATA.is_dir(), f"test data missing: {DATA}"
-    return DATA
-
-
 def _character(name: str, rig: Rig, motions: list[Motion]) -> Character:
     return Character(name, rig, motions, build_ragdoll(rig, motions))
 
 
 @pytest.fixture(scope="session")
 def cmu() -> Character:
-    return _character("cmu", *rig_api.load(_data_dir() / "bvh" / "cmu_131_01_walk.bvh"))
+    return _character("cmu", *rig_api.load(DATA / "bvh" / "cmu_131_01_walk.bvh"))
 
 
 @pytest.fixture(scope="session")
 def deepmimic() -> Character:
-    d = _data_dir() / "deepmimic"
+    d = DATA / "deepmimic"
     return _character("deepmimic", *rig_api.load(d / "humanoid3d.txt", [d / "motions" / "humanoid3d_walk.txt"]))
 
 
 @pytest.fixture(scope="session")
 def cesium() -> Character:
-    return _character("cesium", *rig_api.load(_data_dir() / "usd" / "CesiumMan.usdz"))
+    return _character("cesium", *rig_api.load(DATA / "usd" / "CesiumMan.usdz"))
 
 
 @pytest.fixture(scope="session", params=NAMES)

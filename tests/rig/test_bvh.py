@@ -13,16 +13,11 @@ import physanim_jax.rig
 from physanim_jax.assets import DEFAULT_CHARACTER
 from physanim_jax.rig import bvh, quat
 from physanim_jax.rig.skeleton import RigImportError, motion_fk
+from shared_data import DATA
 
 
-def data_dir() -> Path:
-    d = Path(__file__).resolve().parents[3] / "shared" / "data"
-    assert d.is_dir(), f"test data missing: {d}"
-    return d
-
-
-WALK = data_dir() / "bvh" / "cmu_131_01_walk.bvh"
-JUMPS = data_dir() / "bvh" / "cmu_01_01_jumps_turn.bvh"
+WALK = DATA / "bvh" / "cmu_131_01_walk.bvh"
+JUMPS = DATA / "bvh" / "cmu_01_01_jumps_turn.bvh"
 CMU_UNIT = 0.056444
 B = quat.Y_UP_TO_Z_UP
 BM = quat.to_matrix(B)

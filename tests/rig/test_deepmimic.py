@@ -11,6 +11,7 @@ import pytest
 from physanim_jax.rig import quat
 from physanim_jax.rig.deepmimic import euler_xyz_to_quat, load_deepmimic
 from physanim_jax.rig.skeleton import RigImportError, motion_fk
+from shared_data import DATA
 
 CLIPS = ("walk", "run", "spinkick", "roll")
 NAMES = (
@@ -22,11 +23,7 @@ FRAME_SIZE = 44  # dt + 7 root + 10 spherical * 4 + 4 revolute * 1
 B = quat.Y_UP_TO_Z_UP
 
 
-def data_dir() -> Path:
-    return Path(__file__).resolve().parents[3] / "shared" / "data"
-
-
-DM = data_dir() / "deepmimic"
+DM = DATA / "deepmimic"
 CHAR = DM / "humanoid3d.txt"
 pytestmark = pytest.mark.skipif(not CHAR.exists(), reason=f"DeepMimic data not found at {DM}")
 

@@ -10,16 +10,13 @@ import pytest
 from physanim_jax.assets import DEFAULT_CHARACTER
 from physanim_jax.rig import bvh, quat
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, auto_scale, change_basis, forward_kinematics, motion_fk, resample, resample_times
+from shared_data import DATA
 
 Z = np.array([0.0, 0.0, 1.0])
 X = np.array([1.0, 0.0, 0.0])
 
 
-def data_dir() -> Path:
-    return Path(__file__).resolve().parents[3] / "shared" / "data"
-
-
-WALK = data_dir() / "bvh" / "cmu_131_01_walk.bvh"
+WALK = DATA / "bvh" / "cmu_131_01_walk.bvh"
 
 
 def rot(axis, deg):

@@ -11,17 +11,11 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
 
 from physanim_jax.rig import loaders, quat, skeleton, usd
 from physanim_jax.rig.skeleton import RigImportError
+from shared_data import DATA
 
 
-def data_dir() -> Path:
-    """/work/shared/data: the shared checkout sits beside the repository."""
-    d = Path(__file__).resolve().parents[3] / "shared" / "data"
-    assert d.is_dir(), f"test data missing: {d}"
-    return d
-
-
-CESIUM = data_dir() / "usd" / "CesiumMan.usdz"
-ARM = data_dir() / "usd" / "skinnedArm.usda"
+CESIUM = DATA / "usd" / "CesiumMan.usdz"
+ARM = DATA / "usd" / "skinnedArm.usda"
 
 
 def usd_world_positions_and_rotations(path: Path, rig, motion):
