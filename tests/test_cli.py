@@ -1,6 +1,5 @@
 """The `physanim` command line, run as a user runs it (in-process through `main`)."""
 
-from pathlib import Path
 
 import mujoco
 import pytest

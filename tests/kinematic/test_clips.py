@@ -1,6 +1,5 @@
 """Clip playback: library tables, RSI reset, looping with the root carried forward, clip end."""
 
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
