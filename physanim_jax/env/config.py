@@ -1,0 +1,65 @@
+"""`EnvConfig`: the DReCon environment's settings, each with its default."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """DReCon's reward constants: r = E_fall * (r_pos + r_vel + r_local + r_com)."""
+
+    pos_scale: float = 7.37
+    """r_pos = exp(-pos_scale / N_c * sum of squared point distances), N_c colliders, 6 points each."""
+    vel_scale: float = 1.0 / 6.0
+    """r_vel = exp(-vel_scale / N_c * sum of squared point-velocity differences) (1 / (6 N_c))."""
+    local_scale: float = 6.5
+    """r_local = exp(-local_scale / N_j * sum of squared local rotation angles), N_j non-root joints."""
+    com_scale: float = 1.0
+    """r_com = exp(-com_scale * |COM velocity difference|^2)."""
+    fall_offset: float = 1.3
+    """E_fall = clamp(fall_offset - fall_slope * d_head^2, 0, 1)."""
+    fall_slope: float = 1.4
+    """See `fall_offset`."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """How the simulated ragdoll is driven, observed, rewarded and ended."""
+
+    physics_dt: float = 1.0 / 120.0
+    """Physics timestep (s); overrides the ragdoll model's."""
+    substeps: int = 4
+    """Physics steps per control step: control runs at 1 / (physics_dt * substeps) (30 Hz)."""
+    physics: str = "mjx"
+    """Physics backend."""
+    motor: str = "absolute"
+    """"absolute": PD target = midpoint + y * half range; "residual": target = reference + y * residual_scale."""
+    action_smoothing: float = 0.2
+    """beta in y_t = beta * a_t + (1 - beta) * y_{t-1}."""
+    residual_scale: float = 0.5
+    """Radians per unit action in the "residual" motor mode."""
+    reward: str = "drecon"
+    """Reward function (see `physanim_jax.env.rewards.REWARDS`)."""
+    reward_config: RewardConfig = RewardConfig()
+    """Reward constants."""
+    termination: str = "drecon"
+    """Termination function (see `physanim_jax.env.termination.TERMINATIONS`)."""
+    max_head_distance: float = 1.0
+    """End the episode when the simulated head is farther than this (m) from the reference's."""
+    episode_steps: int = 1000
+    """Time limit in control steps (a truncation, not a failure)."""
+    observed_bodies: tuple[str, ...] = ()
+    """Rig joint names of the observed bodies; empty: the ragdoll's hips, hands, feet and head."""
+
+    @property
+    def control_dt(self) -> float:
+        return self.physics_dt * self.substeps
+
+    def __post_init__(self):
+        if self.motor not in ("absolute", "residual"):
+            raise ValueError(f"motor must be 'absolute' or 'residual', got {self.motor!r}")
+        if self.substeps < 1 or self.physics_dt <= 0:
+            raise ValueError("substeps must be >= 1 and physics_dt > 0")
+        if not 0.0 < self.action_smoothing <= 1.0:
+            raise ValueError("action_smoothing (beta) must be in (0, 1]")

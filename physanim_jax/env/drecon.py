@@ -1,0 +1,152 @@
+"""The DReCon environment: a simulated ragdoll tracking the reference character.
+
+Four skeletons, each feeding the next: the reference character (a kinematic controller, here
+clip playback) -> the reference ragdoll (its pose as ragdoll coordinates, with kinematics but
+no physics: `features.ReferenceTable`) -> the simulated ragdoll (the physics backend, driven by
+the policy through the motor update) -> the target animation rig (`qpos_to_pose` of the
+simulated qpos, through `ragdoll.mapping`; reachable from `EnvState.physics`).
+
+`reset(key) -> EnvState` and `step(state, action) -> EnvState` are pure and unbatched, in the
+shape of MuJoCo Playground's `MjxEnv`; batch with `jax.vmap`, auto-reset with
+`wrappers.AutoReset`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from physanim_jax.env import motors
+from physanim_jax.env.config import EnvConfig
+from physanim_jax.env.features import Features, features, make_body_tables, make_reference_table, reference_features
+from physanim_jax.env.observations import OBSERVATIONS, observation_layout
+from physanim_jax.env.physics import make_physics, with_timestep
+from physanim_jax.env.rewards import REWARDS, head_distance
+from physanim_jax.env.termination import TERMINATIONS, any_flag
+from physanim_jax.kinematic.clips import PlaybackState, make_clip_library, playback_done, playback_pose, playback_reset, playback_step
+from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.rig.skeleton import Motion
+
+REWARD_TERMS = ("pos", "vel", "local", "com", "fall_factor")
+TERMINATION_FLAGS = ("head_distance", "nonfinite")
+TRUNCATION_FLAGS = ("clip_end", "time_limit")
+
+
+class EnvState(struct.PyTreeNode):
+    """One environment's state.
+
+    physics: the backend's state (an `mjx.Data` for "mjx"); reference: the kinematic
+    controller's state; action: the smoothed action y [N_act]; obs [N_obs]; reward, done and
+    truncated (done by a truncation, not a failure) as float32 scalars; step: control steps
+    since the reset; rng: the key auto-reset draws from; metrics: named float32 scalars
+    (`reward/<term>`, `termination/<flag>`, `truncation/<flag>`).
+    """
+
+    physics: Any
+    reference: PlaybackState
+    action: jax.Array
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    truncated: jax.Array
+    step: jax.Array
+    rng: jax.Array
+    metrics: dict
+
+
+class DReConEnv:
+    """A DReCon tracking task for one ragdoll and its clips (host setup in `__init__`, once)."""
+
+    def __init__(self, ragdoll: Ragdoll, motions: Sequence[Motion], config: EnvConfig = EnvConfig()):
+        self.ragdoll = ragdoll
+        self.config = config
+        self.model = with_timestep(ragdoll.model, config.physics_dt)
+        self.library = make_clip_library(ragdoll, motions, config.control_dt)
+        self.tables = make_body_tables(ragdoll, config.observed_bodies)
+        self.reference = make_reference_table(self.model, self.tables, self.library)
+        self.physics = make_physics(config.physics, self.model, config.substeps)
+        self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
+        self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
+        self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
+        self._motor = motors.MOTORS[config.motor]
+        self._observe = OBSERVATIONS["drecon"]
+        self._reward = REWARDS[config.reward]
+        self._terminate = TERMINATIONS[config.termination]
+        observed = [ragdoll.body_names[int(b)] for b in self.tables.observed]
+        self.observation_layout = observation_layout(observed, self.action_size)
+
+    @property
+    def action_size(self) -> int:
+        return self.ragdoll.num_dof
+
+    @property
+    def observation_size(self) -> int:
+        return int(jax.eval_shape(self.reset, jax.random.key(0)).obs.shape[-1])
+
+    def _observe_state(self, sim: Features, ref: Features, action: jax.Array) -> jax.Array:
+        # Clip playback's desired velocity is the reference's own; it raises no controller flags.
+        return self._observe(self.tables, sim, ref, ref.com_vel[:2], jnp.zeros(2), action)
+
+    def reset(self, key: jax.Array) -> EnvState:
+        """A fresh episode: a random clip and frame, the simulated ragdoll set to the reference."""
+        key, sub = jax.random.split(key)
+        controller = playback_reset(self.library, sub)
+        qpos, qvel = playback_pose(self.library, controller)
+        ref = reference_features(self.reference, controller)
+        if self.config.motor == "absolute":
+            action = motors.absolute_initial_action(qpos[self.qpos_adr], self.lower, self.upper)
+        else:
+            action = jnp.zeros(self.action_size, jnp.float32)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {f"reward/{t}": zero for t in REWARD_TERMS}
+        metrics |= {f"termination/{t}": zero for t in TERMINATION_FLAGS} | {f"truncation/{t}": zero for t in TRUNCATION_FLAGS}
+        return EnvState(
+            physics=self.physics.init(qpos, qvel),
+            reference=controller,
+            action=action,
+            obs=self._observe_state(ref, ref, action),
+            reward=zero,
+            done=zero,
+            truncated=zero,
+            step=jnp.zeros((), jnp.int32),
+            rng=key,
+            metrics=metrics,
+        )
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One control step: the reference moves on, the motors track it, physics runs, then score."""
+        cfg = self.config
+        controller = playback_step(self.library, state.reference)
+        ref_qpos, _ = playback_pose(self.library, controller)
+        y = motors.smooth(state.action, action, cfg.action_smoothing)
+        ctrl = self._motor(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
+        physics = self.physics.step(state.physics, ctrl)
+        kin = self.physics.kinematics(physics)
+        finite = jnp.all(jnp.isfinite(kin.qpos)) & jnp.all(jnp.isfinite(kin.qvel))
+        # A blown-up simulation is scored as zeros and ends; it never leaks NaN into the batch.
+        sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
+        ref = reference_features(self.reference, controller)
+        reward, terms = self._reward(sim, ref, self.tables.head, cfg.reward_config)
+        step = state.step + 1
+        terminated, truncated = self._terminate(
+            head_distance(sim, ref, self.tables.head), finite, playback_done(self.library, controller), step, cfg.max_head_distance, cfg.episode_steps
+        )
+        failed, cut = any_flag(terminated), any_flag(truncated)
+        metrics = {f"reward/{k}": v for k, v in terms.items()}
+        metrics |= {f"termination/{k}": v.astype(jnp.float32) for k, v in terminated.items()}
+        metrics |= {f"truncation/{k}": v.astype(jnp.float32) for k, v in truncated.items()}
+        return EnvState(
+            physics=physics,
+            reference=controller,
+            action=y,
+            obs=jnp.where(finite, self._observe_state(sim, ref, y), 0.0),
+            reward=jnp.where(finite, reward, 0.0),
+            done=(failed | cut).astype(jnp.float32),
+            truncated=(cut & ~failed).astype(jnp.float32),
+            step=step,
+            rng=state.rng,
+            metrics=metrics,
+        )

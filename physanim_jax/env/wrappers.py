@@ -1,0 +1,55 @@
+"""Training wrappers around an unbatched env with `reset(key)` / `step(state, action)`.
+
+The stack is fixed: `AutoReset(env)`, then `Batched` (vmap) on the outside.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+class AutoReset:
+    """Restarts finished episodes inside `step`, from a fresh `reset` (a new random clip and
+    frame), never from one cached state. The finished step's reward, done, truncated and
+    metrics are kept, so the learner sees the episode end; everything else is the new episode's.
+    """
+
+    def __init__(self, env):
+        self.env = env
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key: jax.Array):
+        return self.env.reset(key)
+
+    def step(self, state, action: jax.Array):
+        state = self.env.step(state, action)
+        key, sub = jax.random.split(state.rng)
+        fresh = self.env.reset(sub)
+        done = state.done > 0
+
+        def pick(new, old):
+            return jnp.where(jnp.reshape(done, (1,) * jnp.ndim(old)) if jnp.ndim(old) else done, new, old)
+
+        restarted = fresh.replace(reward=state.reward, done=state.done, truncated=state.truncated, metrics=state.metrics)
+        return jax.tree.map(pick, restarted, state).replace(rng=key)
+
+
+class Batched:
+    """A batch of environments: `reset(key, num_envs)` and `step(states, actions)` over [B, ...]."""
+
+    def __init__(self, env):
+        self.env = env
+        self._step = jax.vmap(env.step)
+        self._reset = jax.vmap(env.reset)
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self, key: jax.Array, num_envs: int):
+        return self._reset(jax.random.split(key, num_envs))
+
+    def step(self, states, actions: jax.Array):
+        return self._step(states, actions)
