@@ -5,6 +5,8 @@ from pathlib import Path
 
 import jax
 
+import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX's backend starts)
+
 _CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "physanim-jax" / "jax"
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -31,8 +31,12 @@ class EnvConfig:
     """Physics timestep (s); overrides the ragdoll model's."""
     substeps: int = 4
     """Physics steps per control step: control runs at 1 / (physics_dt * substeps) (30 Hz)."""
-    physics: str = "mjx"
-    """Physics backend."""
+    physics: str = "auto"
+    """Physics backend: "mjx" (MuJoCo XLA, any JAX device), "mujoco" (MuJoCo's C engine on the
+    host CPU's threads, about 10x MJX there), or "auto": "mujoco" when JAX runs on the CPU, else
+    "mjx"."""
+    physics_threads: int = 0
+    """Worker threads of the "mujoco" backend; 0 uses every core."""
     motor: str = "absolute"
     """"absolute": PD target = midpoint + y * half range; "residual": target = reference + y * residual_scale."""
     action_smoothing: float = 0.2

@@ -67,7 +67,7 @@ class DReConEnv:
         self.library = make_clip_library(ragdoll, motions, config.control_dt)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
         self.reference = make_reference_table(self.model, self.tables, self.library)
-        self.physics = make_physics(config.physics, self.model, config.substeps)
+        self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
         self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
@@ -123,9 +123,11 @@ class DReConEnv:
         ref_qpos, _ = playback_pose(self.library, controller)
         y = motors.smooth(state.action, action, cfg.action_smoothing)
         ctrl = self._motor(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
-        physics = self.physics.step(state.physics, ctrl)
-        kin = self.physics.kinematics(physics)
+        physics, kin = self.physics.step(state.physics, ctrl)
+        # Non-finite before or after: the C engine resets a diverged simulation itself, so a NaN
+        # handed to it would otherwise come back as a plausible (wrong) state.
         finite = jnp.all(jnp.isfinite(kin.qpos)) & jnp.all(jnp.isfinite(kin.qvel))
+        finite &= jnp.all(jnp.isfinite(self.physics.qpos(state.physics))) & jnp.all(jnp.isfinite(self.physics.qvel(state.physics)))
         # A blown-up simulation is scored as zeros and ends; it never leaks NaN into the batch.
         sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
         ref = reference_features(self.reference, controller)

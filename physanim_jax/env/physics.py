@@ -1,20 +1,32 @@
 """Physics backends behind one small interface, so the rest of the env never sees which runs.
 
-A backend is a `Physics` of three pure functions over its own state pytree:
-  init(qpos [nq], qvel [nv]) -> state       a state at rest in that pose (no contacts yet)
-  step(state, ctrl [nu]) -> state           `substeps` physics steps with fixed controls
-  kinematics(state) -> Kinematics           positions and velocities at the state's qpos/qvel
-Batching is the caller's `jax.vmap`.
+A backend is a `Physics` of pure functions over its own per-environment state pytree:
+  init(qpos [nq], qvel [nv]) -> state         the ragdoll in that pose (contacts start fresh)
+  step(state, ctrl [nu]) -> (state, Kinematics)   `substeps` physics steps with fixed controls,
+                                                  and the kinematics at the new state
+  kinematics(state) -> Kinematics             kinematics at the state's qpos/qvel
+  qpos(state), qvel(state)
+Batching is the caller's `jax.vmap`; both backends compose with `jax.jit` and `jax.vmap`.
+
+Backends:
+- "mjx": MuJoCo XLA; the state is an `mjx.Data`. Runs on any JAX device; the right choice on
+  GPU/TPU.
+- "mujoco": MuJoCo's C engine through `mujoco.batch.Batch` (a thread pool over many
+  simulations, bit-identical at any thread count), called with `jax.pure_callback` once per
+  batched step (never once per env). The state is `CState` (MuJoCo's integration state, in
+  float32 between calls). Host CPU only, single host: about 10x MJX on a CPU.
 """
 
 from __future__ import annotations
 
 import copy
+import os
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 
@@ -39,7 +51,7 @@ class Physics(NamedTuple):
     """A physics backend (see the module doc)."""
 
     init: Callable[[jax.Array, jax.Array], Any]
-    step: Callable[[Any, jax.Array], Any]
+    step: Callable[[Any, jax.Array], tuple[Any, Kinematics]]
     kinematics: Callable[[Any], Kinematics]
     qpos: Callable[[Any], jax.Array]
     qvel: Callable[[Any], jax.Array]
@@ -52,6 +64,16 @@ def with_timestep(model: mujoco.MjModel, dt: float) -> mujoco.MjModel:
     return model
 
 
+def default_backend() -> str:
+    """"mujoco" (the C engine) when JAX runs on the CPU, else "mjx"."""
+    return "mujoco" if jax.default_backend() == "cpu" else "mjx"
+
+
+# ---------------------------------------------------------------------------------------------
+# MJX
+# ---------------------------------------------------------------------------------------------
+
+
 def mjx_kinematics(model: mjx.Model, data: mjx.Data) -> Kinematics:
     """Kinematics of an `mjx.Data` at its current qpos/qvel."""
     data = mjx.com_vel(model, mjx.com_pos(model, mjx.kinematics(model, data)))
@@ -59,7 +81,7 @@ def mjx_kinematics(model: mjx.Model, data: mjx.Data) -> Kinematics:
 
 
 def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
-    """MuJoCo XLA: the state is an `mjx.Data`; runs on any JAX device."""
+    """MuJoCo XLA: the state is an `mjx.Data`."""
     mx = mjx.put_model(model)
     template = mjx.make_data(mx)
 
@@ -67,20 +89,127 @@ def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
         return template.replace(qpos=jnp.asarray(qpos, template.qpos.dtype), qvel=jnp.asarray(qvel, template.qvel.dtype))
 
     def step(data, ctrl):
-        data = data.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data)
+        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data.replace(ctrl=ctrl))
+        return data, mjx_kinematics(mx, data)
+
+    return Physics(init=init, step=step, kinematics=lambda d: mjx_kinematics(mx, d), qpos=lambda d: d.qpos, qvel=lambda d: d.qvel)
+
+
+# ---------------------------------------------------------------------------------------------
+# MuJoCo's C engine
+# ---------------------------------------------------------------------------------------------
+
+
+class CState(NamedTuple):
+    """One simulation's integration state for the C backend (float32 between calls)."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+    act: jax.Array
+    qacc_warmstart: jax.Array
+
+
+_STATE_FIELDS = CState._fields
+_KIN_FIELDS = ("xpos", "xmat", "xipos", "cvel", "subtree_com")
+
+
+class _BatchPool:
+    """`mujoco.batch.Batch` objects per batch size, made on first use (host side only).
+
+    A callback may see any batch size (1 for an unbatched call, B under vmap); each size gets
+    its own Batch of the same model, reused on every later call of that size.
+    """
+
+    def __init__(self, model: mujoco.MjModel, nthread: int):
+        self.model = model
+        self.nthread = nthread
+        self._batches: dict[int, Any] = {}
+
+    def get(self, n: int):
+        if n not in self._batches:
+            from mujoco import batch
+
+            self._batches[n] = batch.Batch(self.model, nsim=n, nthread=self.nthread)
+        return self._batches[n]
+
+
+def _shapes(model: mujoco.MjModel) -> dict[str, tuple[int, ...]]:
+    """Per-simulation shapes of the state and kinematics fields the C backend exchanges."""
+    nb = model.nbody
+    return {
+        "qpos": (model.nq,),
+        "qvel": (model.nv,),
+        "act": (model.na,),
+        "qacc_warmstart": (model.nv,),
+        "xpos": (nb, 3),
+        "xmat": (nb, 3, 3),
+        "xipos": (nb, 3),
+        "cvel": (nb, 6),
+        "subtree_com": (nb, 3),
+    }
+
+
+def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | None) -> dict:
+    """Write the states into a Batch, step (or only run kinematics when ctrl is None), read back."""
+    shapes = _shapes(pool.model)
+    lead = state["qpos"].shape[:-1]
+    n = int(np.prod(lead, dtype=np.int64))
+    b = pool.get(n)
+    for name in _STATE_FIELDS:
+        b.bind(name)[:] = np.reshape(state[name], (n,) + shapes[name])
+    if ctrl is None:
+        b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
+    else:
+        b.bind("ctrl")[:] = np.reshape(ctrl, (n, pool.model.nu))
+        b.step(nstep=substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+    return {name: np.asarray(b.bind(name), np.float32).reshape(lead + shape) for name, shape in shapes.items()}
+
+
+def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | None = None) -> Physics:
+    """MuJoCo's C engine inside jit, through one batched `jax.pure_callback` per step.
+
+    nthread: worker threads of the simulation pool; None or 0 uses every core.
+    """
+    pool = _BatchPool(model, nthread or os.cpu_count() or 1)
+    f32 = jnp.float32
+    result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in _shapes(model).items()}
+
+    def call(state: CState, ctrl: jax.Array | None) -> tuple[CState, Kinematics]:
+        args = state._asdict()
+
+        def host(args, ctrl=None):
+            return _run_batch(pool, substeps, {k: np.asarray(v) for k, v in args.items()}, None if ctrl is None else np.asarray(ctrl))
+
+        # "broadcast_all": under vmap the callback sees the whole batch at once, every argument
+        # with the leading batch axes; unbatched it sees one simulation.
+        operands = (args,) if ctrl is None else (args, ctrl)
+        out = jax.pure_callback(host, result, *operands, vmap_method="broadcast_all")
+        new = CState(**{k: out[k] for k in _STATE_FIELDS})
+        return new, Kinematics(new.qpos, new.qvel, *(out[k] for k in _KIN_FIELDS))
+
+    def init(qpos, qvel):
+        return CState(
+            qpos=jnp.asarray(qpos, f32),
+            qvel=jnp.asarray(qvel, f32),
+            act=jnp.zeros(model.na, f32),
+            qacc_warmstart=jnp.zeros(model.nv, f32),
+        )
 
     return Physics(
         init=init,
-        step=step,
-        kinematics=lambda data: mjx_kinematics(mx, data),
-        qpos=lambda data: data.qpos,
-        qvel=lambda data: data.qvel,
+        step=lambda state, ctrl: call(state, jnp.asarray(ctrl, f32)),
+        kinematics=lambda state: call(state, None)[1],
+        qpos=lambda s: s.qpos,
+        qvel=lambda s: s.qvel,
     )
 
 
-def make_physics(name: str, model: mujoco.MjModel, substeps: int) -> Physics:
-    """The backend called `name` ("mjx")."""
+def make_physics(name: str, model: mujoco.MjModel, substeps: int, nthread: int | None = None) -> Physics:
+    """The backend called `name`: "mjx", "mujoco", or "auto" (`default_backend()`)."""
+    if name == "auto":
+        name = default_backend()
     if name == "mjx":
         return make_mjx_physics(model, substeps)
-    raise ValueError(f"unknown physics backend {name!r}; available: 'mjx'")
+    if name == "mujoco":
+        return make_mujoco_physics(model, substeps, nthread)
+    raise ValueError(f"unknown physics backend {name!r}; available: 'auto', 'mjx', 'mujoco'")

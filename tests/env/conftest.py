@@ -1,0 +1,58 @@
+"""One DReCon env per character for the whole session (host setup once; jit caches reused).
+
+The issue-3 tests run on MJX explicitly; the C backend has its own tests (test_backends.py)."""
+
+import jax
+import pytest
+
+from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
+from physanim_jax.ragdoll import build_ragdoll
+from physanim_jax.rig import load
+from shared_data import DATA
+
+
+def _character(rig_path, motion_paths=()):
+    rig, motions = load(rig_path, motion_paths)
+    return build_ragdoll(rig, motions), motions
+
+
+@pytest.fixture(scope="session")
+def cmu_character():
+    return _character(DATA / "bvh/cmu_131_01_walk.bvh")
+
+
+@pytest.fixture(scope="session")
+def cmu_env(cmu_character):
+    return DReConEnv(*cmu_character, EnvConfig(physics="mjx"))
+
+
+@pytest.fixture(scope="session")
+def deepmimic_env():
+    return DReConEnv(*_character(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"]), EnvConfig(physics="mjx"))
+
+
+def make_rollout(env):
+    """A jitted rollout of a batched, auto-resetting env: (key, actions [T, B, A]) -> states [T, B, ...]."""
+    batched = Batched(AutoReset(env))
+
+    @jax.jit
+    def rollout(key, actions):
+        states = batched.reset(key, actions.shape[1])
+
+        def body(s, a):
+            s = batched.step(s, a)
+            return s, s
+
+        return jax.lax.scan(body, states, actions)[1]
+
+    return rollout
+
+
+@pytest.fixture(scope="session")
+def cmu_rollout(cmu_env):
+    return make_rollout(cmu_env)
+
+
+@pytest.fixture(scope="session")
+def deepmimic_rollout(deepmimic_env):
+    return make_rollout(deepmimic_env)

@@ -1,0 +1,96 @@
+"""The C backend ("mujoco", through mujoco.batch inside jit) against MJX, and its env semantics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
+from physanim_jax.env.physics import make_mjx_physics, make_mujoco_physics
+from physanim_jax.kinematic.clips import playback_pose, playback_reset
+
+
+@pytest.fixture(scope="module")
+def c_env(cmu_character):
+    return DReConEnv(*cmu_character, EnvConfig(physics="mujoco"))
+
+
+def test_backends_step_the_same_model_to_the_same_state(cmu_env):
+    """From the same airborne state and the same PD targets, MJX (float32) and the C engine
+    (float64) agree over three control steps (12 physics steps).
+
+    In the air and with servos below their force limits the two solve the same equations and
+    differ by rounding only (MJX is float32): measured ~2e-5 rad here, so 1e-3 leaves room for
+    other machines while a wrong sign, frame or missing substep (>= 1e-2) still fails. Contacts
+    and saturated servos are where the engines differ by design (see test_builder.py's xfail)."""
+    model = cmu_env.model
+    mjx_physics = make_mjx_physics(model, cmu_env.config.substeps)
+    c_physics = make_mujoco_physics(model, cmu_env.config.substeps, nthread=1)
+    controller = playback_reset(cmu_env.library, jax.random.key(11))
+    qpos, _ = playback_pose(cmu_env.library, controller)
+    qpos = qpos.at[2].add(0.5)
+    qvel = jnp.zeros(model.nv)
+    ctrl = jnp.clip(qpos[cmu_env.qpos_adr] + 0.02, cmu_env.lower, cmu_env.upper)
+
+    def roll(physics):
+        state = physics.init(qpos, qvel)
+        out = []
+        for _ in range(3):
+            state, kin = jax.jit(physics.step)(state, ctrl)
+            out.append(kin)
+        return out
+
+    for k_mjx, k_c in zip(roll(mjx_physics), roll(c_physics)):
+        np.testing.assert_allclose(np.asarray(k_mjx.qpos), np.asarray(k_c.qpos), atol=1e-3)
+        np.testing.assert_allclose(np.asarray(k_mjx.xpos), np.asarray(k_c.xpos), atol=1e-3)
+        np.testing.assert_allclose(np.asarray(k_mjx.cvel), np.asarray(k_c.cvel), atol=2e-2)
+    # Falling: the root has really moved, so the comparison is not of two frozen states.
+    assert float(k_c.qpos[2]) < float(qpos[2]) - 0.02
+
+
+def test_c_backend_kinematics_match_mjx(cmu_env):
+    model = cmu_env.model
+    controller = playback_reset(cmu_env.library, jax.random.key(12))
+    qpos, qvel = playback_pose(cmu_env.library, controller)
+    k_mjx = jax.jit(make_mjx_physics(model, 1).kinematics)(make_mjx_physics(model, 1).init(qpos, qvel))
+    c = make_mujoco_physics(model, 1, nthread=1)
+    k_c = jax.jit(c.kinematics)(c.init(qpos, qvel))
+    for field in ("xpos", "xmat", "xipos", "cvel", "subtree_com"):
+        np.testing.assert_allclose(np.asarray(getattr(k_mjx, field)), np.asarray(getattr(k_c, field)), atol=2e-5, err_msg=field)
+
+
+def _rollout(env, key, actions):
+    batched = Batched(AutoReset(env))
+
+    @jax.jit
+    def run(key, actions):
+        states = batched.reset(key, actions.shape[1])
+        return jax.lax.scan(lambda s, a: (batched.step(s, a),) * 2, states, actions)[1]
+
+    return run(key, actions)
+
+
+def test_c_backend_batched_rollout_is_deterministic_and_resets(c_env):
+    actions = jax.random.uniform(jax.random.key(1), (40, 16, c_env.action_size), minval=-1.0, maxval=1.0)
+    a = _rollout(c_env, jax.random.key(0), actions)
+    b = _rollout(c_env, jax.random.key(0), actions)
+    np.testing.assert_array_equal(np.asarray(a.physics.qpos), np.asarray(b.physics.qpos))
+    np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
+    assert bool(jnp.all(jnp.isfinite(a.obs)))
+    # Random actions knock ragdolls over: episodes end and restart inside the scan.
+    done = np.asarray(a.done)
+    assert done.sum() > 0
+    t, e = np.nonzero(done[:-1])
+    assert np.all(np.asarray(a.step)[t, e] == 0)
+    assert np.all(np.asarray(a.step)[t + 1, e] == 1)
+
+
+def test_c_backend_nonfinite_state_resets_that_env_only(c_env):
+    batched = Batched(AutoReset(c_env))
+    states = batched.reset(jax.random.key(4), 4)
+    qvel = states.physics.qvel.at[1, 7].set(jnp.nan)
+    out = jax.jit(batched.step)(states.replace(physics=states.physics._replace(qvel=qvel)), jnp.zeros((4, c_env.action_size)))
+    flags = np.asarray(out.metrics["termination/nonfinite"])
+    assert flags.tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert int(out.step[1]) == 0 and np.all(np.asarray(out.step)[[0, 2, 3]] == 1)
+    assert bool(jnp.all(jnp.isfinite(out.physics.qvel)))

@@ -1,0 +1,77 @@
+"""DReCon reward, observations and early termination on real ragdolls (MJX kinematics vs the reference table)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from physanim_jax.env.features import features, reference_features
+from physanim_jax.env.rewards import drecon_reward, head_distance
+from physanim_jax.kinematic.clips import playback_pose, playback_reset
+
+
+@pytest.fixture(scope="module")
+def scorer(cmu_env):
+    """(qpos, qvel, controller state) -> (reward, terms, head distance, obs) with the sim at that pose."""
+    env = cmu_env
+
+    @jax.jit
+    def score(qpos, qvel, controller):
+        sim = features(env.tables, env.physics.kinematics(env.physics.init(qpos, qvel)))
+        ref = reference_features(env.reference, controller)
+        reward, terms = drecon_reward(sim, ref, env.tables.head, env.config.reward_config)
+        return reward, terms, head_distance(sim, ref, env.tables.head), env._observe_state(sim, ref, jnp.zeros(env.action_size))
+
+    return score
+
+
+@pytest.fixture(scope="module")
+def reference_pose(cmu_env):
+    controller = playback_reset(cmu_env.library, jax.random.key(7))
+    qpos, qvel = playback_pose(cmu_env.library, controller)
+    return controller, qpos, qvel
+
+
+def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose):
+    controller, qpos, qvel = reference_pose
+    reward, terms, dist, obs = scorer(qpos, qvel, controller)
+    assert float(reward) == pytest.approx(4.0, abs=1e-4)
+    for name in ("pos", "vel", "local", "com", "fall_factor"):
+        assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
+    assert float(dist) < 1e-5
+    n_dof = 42
+    # The reference-minus-simulated slices of every observed body are zero.
+    per_body = np.asarray(obs[15 : 15 + 12 * 6]).reshape(6, 12)
+    np.testing.assert_allclose(per_body[:, 6:], 0.0, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(obs[6:9]), 0.0, atol=1e-4)  # COM velocity difference
+    assert obs.shape == (n_dof + 15 + 12 * 6,)
+
+
+def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, reference_pose, cmu_env):
+    controller, qpos, qvel = reference_pose
+    rng = np.random.default_rng(0)
+    direction = jnp.asarray(rng.choice([-1.0, 1.0], size=cmu_env.action_size), jnp.float32)
+    pos, local = [], []
+    for eps in (0.0, 0.05, 0.1, 0.2, 0.4):
+        q = qpos.at[cmu_env.qpos_adr].add(eps * direction)
+        _, terms, _, _ = scorer(q, qvel, controller)
+        pos.append(float(terms["pos"]))
+        local.append(float(terms["local"]))
+    assert all(a > b for a, b in zip(pos, pos[1:])), pos
+    assert all(a > b for a, b in zip(local, local[1:])), local
+    assert local[-1] < 0.5 * local[0]
+
+
+def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, reference_pose, cmu_env):
+    controller, qpos, qvel = reference_pose
+    _, terms_near, dist_near, _ = scorer(qpos.at[0].add(0.5), qvel, controller)
+    reward, terms, dist, _ = scorer(qpos.at[0].add(1.2), qvel, controller)
+    assert float(dist_near) == pytest.approx(0.5, abs=1e-4) and 0.0 < float(terms_near["fall_factor"]) < 1.0
+    assert float(dist) == pytest.approx(1.2, abs=1e-4)
+    assert float(terms["fall_factor"]) == 0.0 and float(reward) == 0.0
+    # Through a real env step: the teleported ragdoll ends its episode with the head-distance flag.
+    state = cmu_env.reset(jax.random.key(3))
+    physics = state.physics.replace(qpos=state.physics.qpos.at[0].add(1.5))
+    out = jax.jit(cmu_env.step)(state.replace(physics=physics), jnp.zeros(cmu_env.action_size))
+    assert float(out.done) == 1.0 and float(out.truncated) == 0.0
+    assert float(out.metrics["termination/head_distance"]) == 1.0
