@@ -24,14 +24,17 @@ from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
 
 
-def timed(fn, *args):
-    """(seconds of the first call (compile + run), seconds of a second call)."""
+def timed(fn, *args, repeats: int = 3):
+    """(seconds of the first call (compile + run), best seconds of `repeats` further calls)."""
     t = time.perf_counter()
     jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t
-    t = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    return first, time.perf_counter() - t
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return first, best
 
 
 def main() -> None:

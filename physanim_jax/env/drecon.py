@@ -13,7 +13,7 @@ shape of MuJoCo Playground's `MjxEnv`; batch with `jax.vmap`, auto-reset with
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +26,7 @@ from physanim_jax.env.observations import OBSERVATIONS, observation_layout
 from physanim_jax.env.physics import make_physics, with_timestep
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
-from physanim_jax.kinematic.clips import PlaybackState, make_clip_library, playback_done, playback_pose, playback_reset, playback_step
+from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library, make_clip_playback
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.rig.skeleton import Motion
 
@@ -60,11 +60,18 @@ class EnvState(struct.PyTreeNode):
 class DReConEnv:
     """A DReCon tracking task for one ragdoll and its clips (host setup in `__init__`, once)."""
 
-    def __init__(self, ragdoll: Ragdoll, motions: Sequence[Motion], config: EnvConfig = EnvConfig()):
+    def __init__(
+        self,
+        ragdoll: Ragdoll,
+        motions: Sequence[Motion],
+        config: EnvConfig = EnvConfig(),
+        controller: Callable[[ClipLibrary], KinematicController] = make_clip_playback,
+    ):
         self.ragdoll = ragdoll
         self.config = config
         self.model = with_timestep(ragdoll.model, config.physics_dt)
         self.library = make_clip_library(ragdoll, motions, config.control_dt)
+        self.controller = controller(self.library)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
         self.reference = make_reference_table(self.model, self.tables, self.library)
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
@@ -86,15 +93,24 @@ class DReConEnv:
     def observation_size(self) -> int:
         return int(jax.eval_shape(self.reset, jax.random.key(0)).obs.shape[-1])
 
-    def _observe_state(self, sim: Features, ref: Features, action: jax.Array) -> jax.Array:
-        # Clip playback's desired velocity is the reference's own; it raises no controller flags.
-        return self._observe(self.tables, sim, ref, ref.com_vel[:2], jnp.zeros(2), action)
+    def _observe_state(self, sim: Features, ref: Features, controller: PlaybackState, action: jax.Array) -> jax.Array:
+        c = self.controller
+        return self._observe(self.tables, sim, ref, c.desired_velocity(controller), c.flags(controller), action)
+
+    def target_pose(self, state: EnvState):
+        """The target animation rig: the simulated ragdoll's pose on the original rig, as
+        (translations [J, 3], rotations [J, 4]) in NumPy (host side; unbatched state)."""
+        import numpy as np
+
+        from physanim_jax.ragdoll.mapping import qpos_to_pose
+
+        return qpos_to_pose(self.ragdoll, np.asarray(self.physics.qpos(state.physics), np.float64))
 
     def reset(self, key: jax.Array) -> EnvState:
         """A fresh episode: a random clip and frame, the simulated ragdoll set to the reference."""
         key, sub = jax.random.split(key)
-        controller = playback_reset(self.library, sub)
-        qpos, qvel = playback_pose(self.library, controller)
+        controller = self.controller.reset(sub)
+        qpos, qvel = self.controller.pose(controller)
         ref = reference_features(self.reference, controller)
         if self.config.motor == "absolute":
             action = motors.absolute_initial_action(qpos[self.qpos_adr], self.lower, self.upper)
@@ -107,7 +123,7 @@ class DReConEnv:
             physics=self.physics.init(qpos, qvel),
             reference=controller,
             action=action,
-            obs=self._observe_state(ref, ref, action),
+            obs=self._observe_state(ref, ref, controller, action),
             reward=zero,
             done=zero,
             truncated=zero,
@@ -119,8 +135,8 @@ class DReConEnv:
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """One control step: the reference moves on, the motors track it, physics runs, then score."""
         cfg = self.config
-        controller = playback_step(self.library, state.reference)
-        ref_qpos, _ = playback_pose(self.library, controller)
+        controller = self.controller.step(state.reference)
+        ref_qpos, _ = self.controller.pose(controller)
         y = motors.smooth(state.action, action, cfg.action_smoothing)
         ctrl = self._motor(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
         physics, kin = self.physics.step(state.physics, ctrl)
@@ -134,7 +150,7 @@ class DReConEnv:
         reward, terms = self._reward(sim, ref, self.tables.head, cfg.reward_config)
         step = state.step + 1
         terminated, truncated = self._terminate(
-            head_distance(sim, ref, self.tables.head), finite, playback_done(self.library, controller), step, cfg.max_head_distance, cfg.episode_steps
+            head_distance(sim, ref, self.tables.head), finite, self.controller.done(controller), step, cfg.max_head_distance, cfg.episode_steps
         )
         failed, cut = any_flag(terminated), any_flag(truncated)
         metrics = {f"reward/{k}": v for k, v in terms.items()}
@@ -144,7 +160,7 @@ class DReConEnv:
             physics=physics,
             reference=controller,
             action=y,
-            obs=jnp.where(finite, self._observe_state(sim, ref, y), 0.0),
+            obs=jnp.where(finite, self._observe_state(sim, ref, controller, y), 0.0),
             reward=jnp.where(finite, reward, 0.0),
             done=(failed | cut).astype(jnp.float32),
             truncated=(cut & ~failed).astype(jnp.float32),

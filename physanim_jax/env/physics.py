@@ -129,7 +129,10 @@ class _BatchPool:
         if n not in self._batches:
             from mujoco import batch
 
-            self._batches[n] = batch.Batch(self.model, nsim=n, nthread=self.nthread)
+            b = batch.Batch(self.model, nsim=n, nthread=self.nthread)
+            for name in _KIN_FIELDS:
+                b.bind(name)  # outputs are copied out only after calls made once they are bound
+            self._batches[n] = b
         return self._batches[n]
 
 

@@ -12,7 +12,7 @@ then continues at frame 0 with its root moved by the clip's per-cycle displaceme
 
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -146,3 +146,36 @@ def playback_pose(library: ClipLibrary, state: PlaybackState) -> tuple[jax.Array
     qpos = qpos.at[:2].set(root_xy).at[3:7].set(root_quat)
     qvel = qvel.at[:2].set(rot @ qvel[:2])  # the angular part is in the root frame: unchanged
     return qpos, qvel
+
+
+class KinematicController(NamedTuple):
+    """The reference character's controller as pure JAX functions over its own state.
+
+    Every controller (clip playback, a state machine, motion matching) plays frames of a
+    `ClipLibrary`, so its state is a `PlaybackState` (clip, frame, root offset); it says what
+    the character should do through a desired horizontal velocity and two flags (e.g. jump,
+    backflip), which the policy observes.
+      reset(key) -> state; step(state) -> state (one control step); pose(state) -> (qpos, qvel);
+      done(state) -> bool (the clip ended); desired_velocity(state) -> [2] world;
+      flags(state) -> [2].
+    """
+
+    reset: Callable[[jax.Array], PlaybackState]
+    step: Callable[[PlaybackState], PlaybackState]
+    pose: Callable[[PlaybackState], tuple[jax.Array, jax.Array]]
+    done: Callable[[PlaybackState], jax.Array]
+    desired_velocity: Callable[[PlaybackState], jax.Array]
+    flags: Callable[[PlaybackState], jax.Array]
+
+
+def make_clip_playback(library: ClipLibrary) -> KinematicController:
+    """Clip playback as a `KinematicController`: its desired velocity is the clip's own root
+    velocity, its flags are zero."""
+    return KinematicController(
+        reset=lambda key: playback_reset(library, key),
+        step=lambda state: playback_step(library, state),
+        pose=lambda state: playback_pose(library, state),
+        done=lambda state: playback_done(library, state),
+        desired_velocity=lambda state: playback_pose(library, state)[1][:2],
+        flags=lambda state: jnp.zeros(2, jnp.float32),
+    )

@@ -20,8 +20,10 @@ def test_backends_step_the_same_model_to_the_same_state(cmu_env):
     (float64) agree over three control steps (12 physics steps).
 
     In the air and with servos below their force limits the two solve the same equations and
-    differ by rounding only (MJX is float32): measured ~2e-5 rad here, so 1e-3 leaves room for
-    other machines while a wrong sign, frame or missing substep (>= 1e-2) still fails. Contacts
+    differ by rounding only (MJX and the state between calls are float32): measured 1.2e-7 on
+    qpos, 3.6e-7 m on xpos and 3e-6 on cvel here. The tolerances (1e-4, 1e-4, 1e-3) leave two
+    orders of magnitude for other CPUs and XLA versions, while a wrong sign, frame or a missing
+    substep (>= 1e-2) still fails. Contacts
     and saturated servos are where the engines differ by design (see test_builder.py's xfail)."""
     model = cmu_env.model
     mjx_physics = make_mjx_physics(model, cmu_env.config.substeps)
@@ -41,9 +43,9 @@ def test_backends_step_the_same_model_to_the_same_state(cmu_env):
         return out
 
     for k_mjx, k_c in zip(roll(mjx_physics), roll(c_physics)):
-        np.testing.assert_allclose(np.asarray(k_mjx.qpos), np.asarray(k_c.qpos), atol=1e-3)
-        np.testing.assert_allclose(np.asarray(k_mjx.xpos), np.asarray(k_c.xpos), atol=1e-3)
-        np.testing.assert_allclose(np.asarray(k_mjx.cvel), np.asarray(k_c.cvel), atol=2e-2)
+        np.testing.assert_allclose(np.asarray(k_mjx.qpos), np.asarray(k_c.qpos), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(k_mjx.xpos), np.asarray(k_c.xpos), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(k_mjx.cvel), np.asarray(k_c.cvel), atol=1e-3)
     # Falling: the root has really moved, so the comparison is not of two frozen states.
     assert float(k_c.qpos[2]) < float(qpos[2]) - 0.02
 

@@ -20,7 +20,7 @@ def scorer(cmu_env):
         sim = features(env.tables, env.physics.kinematics(env.physics.init(qpos, qvel)))
         ref = reference_features(env.reference, controller)
         reward, terms = drecon_reward(sim, ref, env.tables.head, env.config.reward_config)
-        return reward, terms, head_distance(sim, ref, env.tables.head), env._observe_state(sim, ref, jnp.zeros(env.action_size))
+        return reward, terms, head_distance(sim, ref, env.tables.head), env._observe_state(sim, ref, controller, jnp.zeros(env.action_size))
 
     return score
 
@@ -75,3 +75,14 @@ def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, ref
     out = jax.jit(cmu_env.step)(state.replace(physics=physics), jnp.zeros(cmu_env.action_size))
     assert float(out.done) == 1.0 and float(out.truncated) == 0.0
     assert float(out.metrics["termination/head_distance"]) == 1.0
+
+
+def test_target_rig_pose_is_reachable_from_the_state(cmu_env):
+    """The fourth skeleton: the simulated qpos mapped back onto the original rig."""
+    from physanim_jax.ragdoll.mapping import pose_to_qpos
+
+    state = cmu_env.reset(jax.random.key(9))
+    translations, rotations = cmu_env.target_pose(state)
+    assert rotations.shape == (cmu_env.ragdoll.rig.num_joints, 4)
+    qpos = np.asarray(state.physics.qpos, np.float64)
+    np.testing.assert_allclose(pose_to_qpos(cmu_env.ragdoll, translations[0], rotations), qpos, atol=1e-5)
