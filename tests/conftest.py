@@ -10,4 +10,7 @@ import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX'
 _CACHE = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "physanim-jax" / "jax"
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# Source paths are part of the cache key; dropping their folders lets a fresh clone (CI) reuse
+# what an earlier checkout compiled on the same machine.
+jax.config.update("jax_hlo_source_file_canonicalization_regex", r".*/")
 
