@@ -53,3 +53,20 @@ def test_ragdoll_bad_input_is_a_clear_error(argv, message, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("physanim ragdoll: error:") and message in err
+
+
+def test_mjcf_is_written_atomically_with_normal_permissions(tmp_path):
+    out = tmp_path / "ragdoll.xml"
+    out.write_text("previous contents")
+    assert main(["ragdoll", "--out", str(out)]) == 0
+    assert out.read_text().startswith("<mujoco")
+    assert (out.stat().st_mode & 0o777) == (0o666 & ~_umask())
+    assert [p.name for p in tmp_path.iterdir()] == ["ragdoll.xml"]  # no temporary left behind
+
+
+def _umask() -> int:
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
