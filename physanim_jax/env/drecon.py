@@ -17,6 +17,7 @@ from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from physanim_jax.env import motors
@@ -28,6 +29,7 @@ from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library, make_clip_playback
 from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
 
 REWARD_TERMS = ("pos", "vel", "local", "com", "fall_factor")
@@ -97,13 +99,9 @@ class DReConEnv:
         c = self.controller
         return self._observe(self.tables, sim, ref, c.desired_velocity(controller), c.flags(controller), action)
 
-    def target_pose(self, state: EnvState):
+    def target_pose(self, state: EnvState) -> tuple[np.ndarray, np.ndarray]:
         """The target animation rig: the simulated ragdoll's pose on the original rig, as
         (translations [J, 3], rotations [J, 4]) in NumPy (host side; unbatched state)."""
-        import numpy as np
-
-        from physanim_jax.ragdoll.mapping import qpos_to_pose
-
         return qpos_to_pose(self.ragdoll, np.asarray(self.physics.qpos(state.physics), np.float64))
 
     def reset(self, key: jax.Array) -> EnvState:

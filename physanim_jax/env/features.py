@@ -158,7 +158,7 @@ def host_kinematics(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -
         mujoco.mj_comPos(model, data)
         mujoco.mj_comVel(model, data)
         for k in Kinematics._fields:
-            out[k].append(np.array(getattr(data, k)).reshape(getattr(data, k).shape))
+            out[k].append(np.array(getattr(data, k)))
     xmat = np.stack(out["xmat"]).reshape(len(qpos), -1, 3, 3)
     return Kinematics(**{k: np.stack(v) for k, v in out.items() if k != "xmat"}, xmat=xmat)
 
