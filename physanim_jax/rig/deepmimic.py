@@ -43,12 +43,12 @@ from typing import Any
 import numpy as np
 
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, resample_times
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, resample_times, topological_order
 
 JOINT_DOFS = {"none": 0, "spherical": 4, "revolute": 1, "fixed": 0}
 ROOT_DOFS = 7
 SHAPES = ("null", "box", "capsule", "sphere", "cylinder", "plane")
-_X, _Y, _Z = np.eye(3)
+_Y, _Z = np.eye(3)[1:]
 
 
 def load_deepmimic(character_path: str | os.PathLike, motion_paths: list) -> tuple[Rig, list[Motion]]:
@@ -68,11 +68,7 @@ def load_deepmimic(character_path: str | os.PathLike, motion_paths: list) -> tup
 
 def euler_xyz_to_quat(theta: np.ndarray) -> np.ndarray:
     """DeepMimic's AttachTheta (x, y, z radians) as a quaternion: Rz(z) * Ry(y) * Rx(x)."""
-    theta = np.asarray(theta, dtype=np.float64)
-    rx = quat.from_axis_angle(_X, theta[..., 0])
-    ry = quat.from_axis_angle(_Y, theta[..., 1])
-    rz = quat.from_axis_angle(_Z, theta[..., 2])
-    return quat.mul(rz, quat.mul(ry, rx))
+    return quat.from_euler(np.rad2deg(np.asarray(theta, dtype=np.float64)[..., ::-1]), "ZYX")
 
 
 def shape_tip(shape: str, centre: np.ndarray, theta: np.ndarray, params: np.ndarray, fallback_dir: np.ndarray) -> np.ndarray | None:
@@ -173,9 +169,12 @@ def _parse_character(path: Any, data: dict) -> Rig:
         if t == "none" and i != roots[0]:
             raise RigImportError(path, "joint Type 'none' is only for the root", where=f"joint {i} {names[i]!r}")
 
-    order = _topological_order(path, parents_pos, names, roots[0])
-    rig_index = {pos: r for r, pos in enumerate(order)}
-    parents = [-1 if parents_pos[p] < 0 else rig_index[parents_pos[p]] for p in order]
+    try:
+        order, parents = topological_order(np.asarray(parents_pos))
+    except ValueError:
+        stuck = [names[i] for i in range(len(parents_pos)) if not _reaches(parents_pos, i, roots[0])]
+        raise RigImportError(path, f"joints not connected to the root (a Parent cycle?): {stuck}") from None
+    order, parents = order.tolist(), parents.tolist()
     offsets_r = np.array([offsets[p] for p in order])
     rests_r = euler_xyz_to_quat(np.array([rests[p] for p in order]))
     dof_layout = [ROOT_DOFS if r == 0 else JOINT_DOFS[types[p]] for r, p in enumerate(order)]
@@ -213,21 +212,13 @@ def _parse_character(path: Any, data: dict) -> Rig:
     )
 
 
-def _topological_order(path: Any, parents: list[int], names: list[str], root: int) -> list[int]:
-    """File positions in an order where parents come first; file order wherever it already is."""
-    order, placed = [root], {root}
-    while len(order) < len(parents):
-        progressed = False
-        # Placing a joint as soon as its parent is placed keeps file order when it is already topological.
-        for i in range(len(parents)):
-            if i not in placed and parents[i] in placed:
-                order.append(i)
-                placed.add(i)
-                progressed = True
-        if not progressed:
-            stuck = [names[i] for i in range(len(parents)) if i not in placed]
-            raise RigImportError(path, f"joints not connected to the root (a Parent cycle?): {stuck}")
-    return order
+def _reaches(parents: list[int], i: int, root: int) -> bool:
+    """Whether joint i's chain of parents reaches the root (no cycle)."""
+    seen = set()
+    while i != root and i not in seen and i >= 0:
+        seen.add(i)
+        i = parents[i]
+    return i == root
 
 
 def _body_defs(path: Any, data: dict, joint_keys: list) -> dict:

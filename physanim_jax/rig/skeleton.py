@@ -152,6 +152,29 @@ class Motion:
         return dataclasses.replace(self, **changes)
 
 
+def topological_order(parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(order, new_parents) putting parents before children, for importers whose files may not.
+
+    `parents` [J] holds parent indices (-1 for roots). `order` [J] is the old index of each new
+    joint (the identity when the input is already ordered; otherwise the earliest joint whose
+    parent is placed goes next), `new_parents` the parents in the new order. Raises ValueError
+    naming the old indices that no root reaches (a cycle).
+    """
+    parents = np.asarray(parents, dtype=np.int64)
+    n = len(parents)
+    order, placed = [], np.zeros(n, bool)
+    while len(order) < n:
+        ready = np.nonzero(~placed & ((parents < 0) | placed[np.maximum(parents, 0)]))[0]
+        if len(ready) == 0:
+            raise ValueError(f"joints {np.nonzero(~placed)[0].tolist()} are not connected to a root (a parent cycle?)")
+        order.append(int(ready[0]))
+        placed[ready[0]] = True
+    new_index = np.empty(n, np.int64)
+    new_index[order] = np.arange(n)
+    new_parents = np.array([-1 if parents[old] < 0 else new_index[parents[old]] for old in order], dtype=np.int64)
+    return np.asarray(order), new_parents
+
+
 def forward_kinematics(rig: Rig, rotations: np.ndarray, translations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World joint positions [..., J, 3] and rotations [..., J, 4] from local transforms.
 

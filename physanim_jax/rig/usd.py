@@ -23,7 +23,7 @@ import numpy as np
 from pxr import Tf, Usd, UsdGeom, UsdSkel
 
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, topological_order
 
 
 def quat_array_to_wxyz(vt_quat_array) -> np.ndarray:
@@ -151,16 +151,7 @@ def _topological_order(tokens: list[str], path: str, skel_path: str) -> tuple[np
     roots = [tokens[j] for j in np.nonzero(usd_parents < 0)[0]]
     if len(roots) != 1:
         raise RigImportError(path, f"Skeleton has {len(roots)} root joints ({', '.join(roots[:4])}); one is needed", where=skel_path)
-    if np.all(usd_parents[1:] < np.arange(1, len(tokens))) and usd_parents[0] == -1:
-        return np.arange(len(tokens)), usd_parents
-    order, placed = [], set()
-    while len(order) < len(tokens):
-        j = next(j for j in range(len(tokens)) if j not in placed and (usd_parents[j] < 0 or usd_parents[j] in placed))
-        order.append(j)
-        placed.add(j)
-    new_index = {old: new for new, old in enumerate(order)}
-    parents = np.array([-1 if usd_parents[old] < 0 else new_index[int(usd_parents[old])] for old in order], dtype=np.int64)
-    return np.asarray(order), parents
+    return topological_order(usd_parents)
 
 
 def _joint_names(tokens: list[str]) -> tuple[str, ...]:
