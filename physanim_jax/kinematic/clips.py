@@ -67,7 +67,7 @@ def _cycle(qpos: np.ndarray) -> np.ndarray:
     yaw0, yaw1 = yaw_of(qpos[0, 3:7]), yaw_of(qpos[-1, 3:7])
     d = qpos[-1, :2] - qpos[0, :2]
     c, s = np.cos(-yaw0), np.sin(-yaw0)
-    return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], np.angle(np.exp(1j * (yaw1 - yaw0)))])
+    return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], quat.wrap_angle(yaw1 - yaw0)])
 
 
 def make_clip_library(ragdoll: Ragdoll, motions: Sequence[Motion], dt: float) -> ClipLibrary:

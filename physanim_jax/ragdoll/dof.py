@@ -139,7 +139,7 @@ class RangeOfMotion:
 def unwrap_about_mean(angles: np.ndarray, axis: int = 0) -> np.ndarray:
     """Angles shifted by 2 pi to lie within pi of their circular mean (so ranges do not wrap)."""
     mean = np.arctan2(np.sin(angles).mean(axis=axis, keepdims=True), np.cos(angles).mean(axis=axis, keepdims=True))
-    return mean + np.angle(np.exp(1j * (angles - mean)))
+    return quat.wrap_angle(angles, mean)
 
 
 def clip_rotations(topo: Topology, rest_rel: np.ndarray, motions: Sequence[Motion]) -> np.ndarray:

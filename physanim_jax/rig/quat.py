@@ -114,6 +114,11 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     return normalize(q)
 
 
+def wrap_angle(a: np.ndarray, centre: np.ndarray | float = 0.0) -> np.ndarray:
+    """Angles (radians) shifted by multiples of 2 pi into [centre - pi, centre + pi)."""
+    return centre + np.mod(np.asarray(a) - centre + np.pi, 2.0 * np.pi) - np.pi
+
+
 def angle(q: np.ndarray) -> np.ndarray:
     """Rotation angle in [0, pi] of unit quaternions."""
     q = np.asarray(q, dtype=np.float64)
