@@ -123,6 +123,7 @@ class _BatchPool:
     def __init__(self, model: mujoco.MjModel, nthread: int):
         self.model = model
         self.nthread = nthread
+        self.shapes = _shapes(model)
         self._batches: dict[int, Any] = {}
 
     def get(self, n: int):
@@ -154,7 +155,7 @@ def _shapes(model: mujoco.MjModel) -> dict[str, tuple[int, ...]]:
 
 def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | None) -> dict:
     """Write the states into a Batch, step (or only run kinematics when ctrl is None), read back."""
-    shapes = _shapes(pool.model)
+    shapes = pool.shapes
     lead = state["qpos"].shape[:-1]
     n = int(np.prod(lead, dtype=np.int64))
     b = pool.get(n)
@@ -175,7 +176,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
     """
     pool = _BatchPool(model, nthread or os.cpu_count() or 1)
     f32 = jnp.float32
-    result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in _shapes(model).items()}
+    result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in pool.shapes.items()}
 
     def call(state: CState, ctrl: jax.Array | None) -> tuple[CState, Kinematics]:
         args = state._asdict()

@@ -328,8 +328,6 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     xml = spec.to_xml()
 
     joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a)) for b, a in hinge_rows]
-    joint_body = -np.ones(rig.num_joints, int)
-    joint_body[topo.kept] = np.arange(len(topo.kept))
     hinge_body = np.array([b for b, _ in hinge_rows], int)
     hinge_axis = np.array([a for _, a in hinge_rows], int)
     return Ragdoll(
@@ -344,7 +342,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
         rest_rot=rest_rot,
         colliders=tuple(colliders),
         body_ids=body_ids,
-        joint_body=joint_body,
+        joint_body=topo.body_of,
         hinge_body=hinge_body,
         hinge_axis=hinge_axis,
         qpos_adr=np.array([model.jnt_qposadr[j] for j in joint_ids], int),

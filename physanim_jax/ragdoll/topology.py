@@ -25,6 +25,7 @@ class Topology:
 
     Attributes:
       kept: [K] rig joint indices that become bodies, in rig order (kept[0] is the root).
+      body_of: [J] body index of each rig joint, -1 for pruned or merged joints.
       parent: [K] index into `kept` of each body's parent body (-1 for the root).
       chain: per body, the rig joints from just below its parent body down to itself, in
         order (merged helpers first, the joint itself last).
@@ -41,6 +42,7 @@ class Topology:
     """
 
     kept: np.ndarray
+    body_of: np.ndarray
     parent: np.ndarray
     chain: tuple[tuple[int, ...], ...]
     part: tuple[str, ...]
@@ -225,6 +227,7 @@ def analyse(rig: Rig, config: RagdollConfig) -> Topology:
     observed += [b for b in leaves if part[b] in ("hand", "foot", "head")]
     return Topology(
         kept=kept,
+        body_of=body_of,
         parent=parent,
         chain=tuple(chains),
         part=tuple(part),

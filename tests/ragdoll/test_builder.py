@@ -60,18 +60,21 @@ def test_collider_kinds_match_model(character):
             assert c.kind in ("capsule", "sphere"), rd.body_names[b]
 
 
+def limb_bones(rd):
+    """(body, rest joint position, tip, bone length) of every limb body."""
+    topo = rd.topology
+    for b in range(rd.num_bodies):
+        if topo.part[b] in LIMB_PARTS:
+            start, end = topo.rest_pos[topo.kept[b]], topo.tip[b]
+            yield b, start, end, np.linalg.norm(end - start)
+
+
 def test_limb_capsules_run_from_joint_to_tip(character):
     """Total length (caps included) = the joint-to-tip distance; shorter than its caps: a sphere."""
     rd = character.ragdoll
-    topo = rd.topology
     n_capsules = 0
-    for b in range(rd.num_bodies):
-        if topo.part[b] not in LIMB_PARTS:
-            continue
+    for b, start, end, length in limb_bones(rd):
         c = rd.colliders[b]
-        j = topo.kept[b]
-        start, end = topo.rest_pos[j], topo.tip[b]
-        length = np.linalg.norm(end - start)
         centre, rot = world_collider(rd, b)
         np.testing.assert_allclose(centre, 0.5 * (start + end), atol=1e-9)
         r = c.size[0]
@@ -98,13 +101,9 @@ def test_limb_capsules_run_from_joint_to_tip(character):
 )
 def test_radius_rule(cmu, config):
     rd = cmu.build(**config)
-    cfg = rd.config
-    topo = rd.topology
+    cfg, topo = rd.config, rd.topology
     checked = 0
-    for b in range(rd.num_bodies):
-        if topo.part[b] not in LIMB_PARTS:
-            continue
-        length = np.linalg.norm(topo.tip[b] - topo.rest_pos[topo.kept[b]])
+    for b, _, _, length in limb_bones(rd):
         rule = cfg.radius if cfg.radius_rule == "fixed" else cfg.radius_fraction * length
         expected = max(rule, cfg.min_radius)
         r = rd.colliders[b].size[0]
