@@ -31,6 +31,13 @@ def _ragdoll(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from physanim_jax.train.plot import plot_run
+
+    print(f"Wrote {plot_run(args.run, args.out)}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -44,16 +51,32 @@ def make_parser() -> argparse.ArgumentParser:
     rd.add_argument("--radius-rule", choices=("fraction", "fixed"), help="limb capsule radius rule (default fraction)")
     rd.add_argument("--self-collision", action="store_true", default=None, help="let ragdoll bodies collide with each other")
     rd.set_defaults(func=_ragdoll)
+    sub.add_parser(
+        "train",
+        help="train a controller (Hydra: `physanim train [group=option] [key=value] [-m]`; no arguments: the bundled character)",
+        add_help=False,
+    )
+    pl = sub.add_parser("plot", help="write a PNG of a run's training curves")
+    pl.add_argument("run", help="run folder (holds metrics.jsonl)")
+    pl.add_argument("--out", metavar="PNG", help="default: RUN/training_curves.png")
+    pl.set_defaults(func=_plot)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    from physanim_jax.checkpoints import CheckpointError
     from physanim_jax.rig import RigImportError
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:
+        # Hydra parses its own command line (overrides, -m, --help, --cfg job).
+        from physanim_jax.train.app import main as train_main
+
+        return train_main(argv[1:])
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (RigImportError, FileNotFoundError, PermissionError, IsADirectoryError) as e:
+    except (RigImportError, CheckpointError, FileNotFoundError, PermissionError, IsADirectoryError, ValueError) as e:
         print(f"physanim {args.command}: error: {e}", file=sys.stderr)
         return 2
 

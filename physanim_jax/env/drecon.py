@@ -13,7 +13,8 @@ shape of MuJoCo Playground's `MjxEnv`; batch with `jax.vmap`, auto-reset with
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp

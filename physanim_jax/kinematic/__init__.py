@@ -12,4 +12,4 @@ from physanim_jax.kinematic.clips import (
     playback_step,
 )
 
-__all__ = ["ClipLibrary", "KinematicController", "make_clip_playback", "PlaybackState", "make_clip_library", "playback_done", "playback_pose", "playback_reset", "playback_step"]
+__all__ = ["ClipLibrary", "KinematicController", "PlaybackState", "make_clip_library", "make_clip_playback", "playback_done", "playback_pose", "playback_reset", "playback_step"]

@@ -12,7 +12,8 @@ then continues at frame 0 with its root moved by the clip's per-cycle displaceme
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Sequence
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -9,7 +9,7 @@ the range of motion of the clips (`physanim_jax.ragdoll.dof`); PD position servo
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np

@@ -13,7 +13,7 @@ threshold across all clips is kept; the others are fixed at their rest angle (0)
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -13,7 +13,8 @@ Conventions, stated once for the whole package:
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -148,7 +149,7 @@ class Motion:
         """[T, 3] world position of the root joint."""
         return self.translations[:, 0]
 
-    def replace(self, **changes) -> "Motion":
+    def replace(self, **changes) -> Motion:
         return dataclasses.replace(self, **changes)
 
 

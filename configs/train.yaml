@@ -1,0 +1,28 @@
+# A training run: physanim_jax/train/config.py's TrainConfig, one group per section.
+#   python experiments/train.py [group=option ...] [key=value ...]     (or: physanim train ...)
+#   e.g. experiment=smoke ppo=small     env=drecon_residual     rig.path=my.bvh
+defaults:
+  - train_schema          # the dataclass: unknown keys and wrong types are errors
+  - rig: cmu_walk
+  - ragdoll: default
+  - env: drecon
+  - ppo: default
+  - experiment: default
+  - _self_
+
+hydra:
+  job:
+    config:
+      override_dirname:
+        # Display-only settings do not make a new run folder.
+        exclude_keys: [experiment.progress, experiment.tensorboard, experiment.plot, experiment.resume, env.physics_threads]
+  run:
+    # The same command resumes the same run (set experiment.resume=false to refuse).
+    dir: runs/${experiment.name}/${hydra:job.override_dirname}
+  sweep:
+    dir: runs/${experiment.name}/multirun
+    subdir: ${hydra:job.override_dirname}
+  job_logging:
+    loggers:
+      absl:   # orbax's per-save INFO lines
+        level: WARNING

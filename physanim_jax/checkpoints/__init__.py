@@ -1,0 +1,5 @@
+"""Checkpoints: a training run's state, config and character, saved atomically with orbax."""
+
+from physanim_jax.checkpoints.store import Checkpointer, CheckpointError
+
+__all__ = ["CheckpointError", "Checkpointer"]

@@ -1,0 +1,179 @@
+"""A run's checkpoints, one orbax step folder each, holding three items:
+
+- "state": the whole `TrainState` pytree (parameters, Adam state, normaliser, every
+  environment's state, episode tallies, key, iteration): resuming from it continues exactly.
+- "config": the full `TrainConfig` as JSON.
+- "character": what rebuilds the environment with no other file: the rig and its clips (exact
+  JSON), the ragdoll's MJCF, observation layout and sizes.
+
+orbax writes each step into a temporary folder and renames it when complete, so a crash never
+leaves a half-written checkpoint that looks finished; older steps beyond `keep` are deleted only
+after a newer one is finalised.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+import orbax.checkpoint as ocp
+
+ITEMS = ("state", "config", "character")
+
+
+class CheckpointError(Exception):
+    """A checkpoint that cannot be read, or does not fit the run restoring it."""
+
+    def __init__(self, path: str | os.PathLike, problem: str):
+        super().__init__(f"{path}: {problem}")
+        self.path = str(path)
+        self.problem = problem
+
+
+def _is_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _name(path) -> str:
+    def part(k):
+        for attr in ("name", "key", "idx"):
+            if hasattr(k, attr):
+                return str(getattr(k, attr))
+        return str(k)
+
+    return ".".join(part(k) for k in path)
+
+
+def _to_flat(tree: Any) -> dict[str, Any]:
+    """Leaves by dotted path, typed PRNG keys as raw uint32 data, empty arrays left out: a flat
+    dict is what orbax stores most plainly (it refuses zero-size arrays, such as the physics
+    state of a model without actuator activations)."""
+    out = {}
+    for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
+        if _is_key(x):
+            x = jax.random.key_data(x)
+        if int(np.prod(x.shape)) > 0:
+            out[_name(path)] = x
+    return out
+
+
+def _abstract_flat(tree: Any) -> dict[str, jax.ShapeDtypeStruct]:
+    def convert(x):
+        data = jax.eval_shape(jax.random.key_data, x) if _is_key(x) else x
+        return jax.ShapeDtypeStruct(data.shape, data.dtype, sharding=getattr(x, "sharding", None))
+
+    return _to_flat(jax.tree.map(convert, tree))
+
+
+def _from_flat(flat: dict[str, Any], like: Any) -> Any:
+    def leaf(path, ref):
+        name = _name(path)
+        if name not in flat:  # an empty array
+            return jax.numpy.zeros(ref.shape, ref.dtype)
+        x = flat[name]
+        return jax.random.wrap_key_data(x) if _is_key(ref) else x
+
+    return jax.tree_util.tree_map_with_path(leaf, like)
+
+
+class Checkpointer:
+    """Save and restore a run's checkpoints under `directory` (created if missing)."""
+
+    def __init__(self, directory: str | os.PathLike, keep: int = 3):
+        self.directory = Path(directory).absolute()
+        # cleanup_tmp_directories: a save interrupted by a crash leaves a tmp folder, never a step.
+        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
+        self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=ITEMS)
+
+    def latest_step(self) -> int | None:
+        """The newest finalised step, or None."""
+        return self._manager.latest_step()
+
+    def all_steps(self) -> list[int]:
+        return sorted(self._manager.all_steps())
+
+    def save(self, step: int, state: Any, config: dict, character: dict) -> None:
+        """Start saving `step` (asynchronously: the arrays are copied off the devices before
+        this returns, so the caller may donate or overwrite them); `wait()` to finish."""
+        args = ocp.args.Composite(
+            state=ocp.args.StandardSave(_to_flat(state)),
+            config=ocp.args.JsonSave(config),
+            character=ocp.args.JsonSave(character),
+        )
+        self._manager.save(step, args=args, force=True)
+
+    def wait(self) -> None:
+        self._manager.wait_until_finished()
+
+    def close(self) -> None:
+        self._manager.wait_until_finished()
+        self._manager.close()
+
+    def _step_path(self, step: int) -> Path:
+        return self.directory / str(step)
+
+    def _resolve(self, step: int | None) -> int:
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise CheckpointError(self.directory, "no checkpoint here")
+        if step not in self._manager.all_steps():
+            raise CheckpointError(self.directory, f"no checkpoint for step {step}; have {self.all_steps()}")
+        return step
+
+    def restore_metadata(self, step: int | None = None) -> tuple[int, dict, dict]:
+        """(step, config dict, character dict) without the arrays (what export and play start from)."""
+        step = self._resolve(step)
+        try:
+            out = self._manager.restore(
+                step, args=ocp.args.Composite(config=ocp.args.JsonRestore(), character=ocp.args.JsonRestore())
+            )
+        except Exception as e:  # orbax raises many types for unreadable files; name the step
+            raise CheckpointError(self._step_path(step), f"cannot read config/character: {type(e).__name__}: {e}") from e
+        if not isinstance(out.config, dict) or not isinstance(out.character, dict):
+            raise CheckpointError(self._step_path(step), "config or character item is missing or not a JSON object")
+        return step, out.config, out.character
+
+    def restore(self, abstract_state: Any, step: int | None = None) -> tuple[int, Any, dict, dict]:
+        """(step, state, config, character), the state restored onto `abstract_state`'s shapes,
+        dtypes and shardings (e.g. `jax.eval_shape(trainer.init, key)` with shardings)."""
+        step, config, character = self.restore_metadata(step)
+        path = self._step_path(step)
+        target = _abstract_flat(abstract_state)
+        try:
+            meta = ocp.PyTreeCheckpointer().metadata(path / "state")
+            saved = getattr(meta, "item_metadata", meta)
+            saved = getattr(saved, "tree", saved)
+        except Exception as e:
+            raise CheckpointError(path, f"cannot read the state's metadata: {type(e).__name__}: {e}") from e
+        _check_compatible(path, saved, target)
+        try:
+            out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))
+        except Exception as e:
+            raise CheckpointError(path, f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}") from e
+        for name, leaf in out.state.items():
+            a = np.asarray(leaf)
+            if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+                # NaN cannot come from a healthy run: the env scores blown-up physics as zeros.
+                raise CheckpointError(path, f"the state's {name} holds non-finite values (corrupted)")
+        return step, _from_flat(out.state, abstract_state), config, character
+
+
+def _check_compatible(path: Path, saved: Any, target: dict[str, Any]) -> None:
+    """The saved leaves must be the target's, with its shapes, or say where they differ."""
+    if not isinstance(saved, dict):
+        raise CheckpointError(
+            path, f"the state item is not a flat mapping ({type(saved).__name__}); not a physanim-jax checkpoint?"
+        )
+    missing = sorted(set(target) - set(saved))
+    extra = sorted(set(saved) - set(target))
+    if missing or extra:
+        raise CheckpointError(
+            path, f"incompatible state: missing {missing[:5]}, unexpected {extra[:5]} (another env, network or version?)"
+        )
+    for k, t in target.items():
+        shape = tuple(getattr(saved[k], "shape", ()) or ())
+        if shape != tuple(t.shape):
+            raise CheckpointError(path, f"incompatible state: {k} has shape {shape}, this run expects {tuple(t.shape)}")

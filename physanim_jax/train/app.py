@@ -1,0 +1,66 @@
+"""The Hydra application behind `experiments/train.py` and `physanim train`.
+
+The YAML in the repository's `configs/` mirrors `TrainConfig` (one group per section: rig,
+ragdoll, env, ppo, experiment) and is checked against it: the dataclass is registered as the
+schema, so a misspelt key or a wrong type is an error before anything runs.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+"""The repository's configs/ (this package is used from a checkout: `pip install -e .`)."""
+
+
+def _task(cfg) -> float:
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    from physanim_jax.train.config import TrainConfig, from_dict
+    from physanim_jax.train.loop import train
+
+    config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
+    result = train(config, HydraConfig.get().runtime.output_dir)
+    ret = result.metrics.get("episode/return", math.nan)
+    # A sweeper minimises or maximises what the task returns: the last iteration's mean return.
+    return ret
+
+
+def _writable(node) -> None:
+    from omegaconf import DictConfig, OmegaConf
+
+    OmegaConf.set_readonly(node, False)
+    if isinstance(node, DictConfig):
+        for key in node:
+            child = node._get_node(key)
+            if isinstance(child, DictConfig):
+                _writable(child)
+            else:
+                OmegaConf.set_readonly(child, False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run Hydra on `argv` (default: the process's arguments), e.g. `experiment=smoke -m ppo.learning_rate=1e-4,3e-4`."""
+    import hydra
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    from physanim_jax.train.config import TrainConfig
+
+    if not (CONFIG_DIR / "train.yaml").is_file():
+        print(
+            f"physanim train: error: {CONFIG_DIR / 'train.yaml'} not found; run from a checkout installed with `pip install -e .`",
+            file=sys.stderr,
+        )
+        return 2
+    schema = OmegaConf.structured(TrainConfig)
+    # Frozen dataclasses make read-only nodes; the groups and overrides must write into them.
+    _writable(schema)
+    ConfigStore.instance().store(name="train_schema", node=schema)
+    if argv is not None:
+        sys.argv = [sys.argv[0], *argv]
+    hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")(_task)()
+    return 0

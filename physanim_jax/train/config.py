@@ -1,0 +1,180 @@
+"""Typed training configs, mirrored by the Hydra YAML in `configs/` (same names, same defaults).
+
+`TrainConfig` is the whole run: which character (`RigSource`), how its ragdoll is built
+(`RagdollConfig`), the environment (`EnvConfig`), PPO (`PPOConfig`) and the run's bookkeeping
+(`ExperimentConfig`). `to_dict` / `from_dict` convert to and from plain JSON-able dicts (what
+Hydra composes and what a checkpoint stores); unknown keys are errors, not silently dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from typing import Any
+
+from physanim_jax.env.config import EnvConfig
+from physanim_jax.ragdoll.config import RagdollConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class RigSource:
+    """Where the character comes from."""
+
+    path: str | None = None
+    """BVH, USD or DeepMimic character file; None: the bundled CMU walk."""
+    motions: tuple[str, ...] = ()
+    """Extra clips of the same rig (required for a DeepMimic character)."""
+    scale: float | None = None
+    """Metres per file unit; None reads it from the file or guesses it from the height."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO's settings. Defaults follow the system we implement (ML-Agents there: 2x512 networks,
+    learning rate 1e-4 decaying linearly, gamma 0.99, lambda 0.95, clip 0.2, 3 epochs, entropy
+    coefficient 9e-3), except where thousands of batched environments call for otherwise:
+    a batch of num_envs x unroll_length (8192 by default, ML-Agents' 2048 x 10 buffer is 20480)
+    split into `num_minibatches`, and a learning rate of 3e-4 (batched PPO in Brax and
+    PureJaxRL), since each update sees fresher, more decorrelated data than one Unity scene's.
+    """
+
+    num_envs: int = 256
+    """Environments stepped in parallel (the batch axis, sharded over devices)."""
+    unroll_length: int = 32
+    """Control steps each environment runs per iteration (rollout length T)."""
+    num_minibatches: int = 8
+    """Minibatches per epoch, drawn by shuffling the iteration's num_envs x unroll_length
+    transitions; that batch size must be divisible by it."""
+    num_epochs: int = 3
+    """Passes over each iteration's batch."""
+    learning_rate: float = 3e-4
+    """Adam's initial step size."""
+    lr_schedule: str = "linear"
+    """"linear": decays to 0 over the run's updates (ML-Agents' default); "constant"."""
+    gamma: float = 0.99
+    """Discount."""
+    gae_lambda: float = 0.95
+    """GAE's lambda."""
+    clip_epsilon: float = 0.2
+    """PPO's ratio clip."""
+    entropy_cost: float = 9e-3
+    """Weight of the entropy bonus (ML-Agents' beta)."""
+    value_cost: float = 0.5
+    """Weight of the value loss."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    policy_hidden: tuple[int, ...] = (512, 512)
+    """Hidden layer sizes of the policy MLP."""
+    value_hidden: tuple[int, ...] = (512, 512)
+    """Hidden layer sizes of the value MLP."""
+    activation: str = "elu"
+    """Hidden activation: "elu", "tanh", "relu" or "swish" (ONNX export maps each one)."""
+    init_log_std: float = -0.5
+    """Initial log standard deviation of the Gaussian policy (state-independent, learned)."""
+    normalize_observations: bool = True
+    """Running mean/std normalisation of observations (part of the policy, so export carries it)."""
+    observation_clip: float = 5.0
+    """Normalised observations are clipped to +-this (ML-Agents' convention)."""
+    normalize_advantages: bool = True
+    """Standardise advantages per minibatch."""
+    reward_scaling: float = 1.0
+    """Rewards are multiplied by this before GAE."""
+
+    @property
+    def batch_size(self) -> int:
+        """Transitions per iteration."""
+        return self.num_envs * self.unroll_length
+
+    def __post_init__(self):
+        if self.num_envs < 1 or self.unroll_length < 1 or self.num_epochs < 1 or self.num_minibatches < 1:
+            raise ValueError("num_envs, unroll_length, num_epochs and num_minibatches must be >= 1")
+        if self.batch_size % self.num_minibatches:
+            raise ValueError(
+                f"num_envs x unroll_length ({self.batch_size}) must be divisible by num_minibatches ({self.num_minibatches})"
+            )
+        if self.lr_schedule not in ("linear", "constant"):
+            raise ValueError(f"lr_schedule must be 'linear' or 'constant', got {self.lr_schedule!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
+
+
+ACTIVATIONS = ("elu", "tanh", "relu", "swish")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """The run's length, seed and bookkeeping."""
+
+    name: str = "default"
+    """Run name: Hydra's run folder is runs/<name>/<overrides>, so the same command resumes."""
+    seed: int = 0
+    """Seeds everything: parameters, environments, minibatch shuffles."""
+    total_env_steps: int = 10_000_000
+    """Environment (control) steps to train for, rounded up to whole iterations."""
+    checkpoint_every: int = 50
+    """Save a checkpoint every this many iterations (and always at the end)."""
+    keep_checkpoints: int = 3
+    """Keep the last this many checkpoints."""
+    log_every: int = 1
+    """Write metrics every this many iterations."""
+    resume: bool = True
+    """Continue from the run folder's latest checkpoint when there is one."""
+    progress: bool = True
+    """Show a live progress bar (env-steps/s, time left)."""
+    tensorboard: bool = True
+    """Also write TensorBoard event files (metrics.jsonl and metrics.csv are always written)."""
+    plot: bool = True
+    """Write training_curves.png at the end of the run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run."""
+
+    rig: RigSource = RigSource()
+    ragdoll: RagdollConfig = RagdollConfig()
+    env: EnvConfig = EnvConfig()
+    ppo: PPOConfig = PPOConfig()
+    experiment: ExperimentConfig = ExperimentConfig()
+
+
+def to_dict(config: Any) -> dict:
+    """A dataclass config as nested plain dicts/lists (JSON-able)."""
+
+    def plain(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, (tuple, list)):
+            return [plain(x) for x in v]
+        return v
+
+    return plain(config)
+
+
+def from_dict(cls: type, data: dict, where: str = "") -> Any:
+    """`cls` from nested dicts (as `to_dict` writes or Hydra composes); missing keys take
+    their defaults, unknown keys raise `ValueError` naming them."""
+    if not isinstance(data, dict):
+        raise ValueError(f"config {where or cls.__name__}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"config {where or cls.__name__}: unknown keys {unknown}; known: {sorted(names)}")
+    return cls(**{k: _convert(hints[k], v, f"{where}.{k}" if where else k) for k, v in data.items()})
+
+
+def _convert(hint: Any, value: Any, where: str) -> Any:
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value, where)
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        ((item, *_),) = [typing.get_args(hint)]
+        return tuple(_convert(item, v, where) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return None if value is None else _convert(args[0], value, where)
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value

@@ -1,0 +1,175 @@
+"""The host side of training: build the task from a `TrainConfig`, then iterate, log and
+checkpoint. Everything numeric happens in `ppo.make_trainer`'s jitted `iterate`.
+
+Run folder layout:
+  config.json            the resolved config
+  checkpoints/<step>/    orbax checkpoints (step = env steps), the last `keep_checkpoints`
+  metrics.jsonl, metrics.csv, tensorboard/   one row per logged iteration
+  training_curves.png    `physanim plot RUN`'s figure, also written at the end of a run
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+
+from physanim_jax.assets import DEFAULT_CHARACTER
+from physanim_jax.checkpoints import Checkpointer, CheckpointError
+from physanim_jax.env.drecon import DReConEnv
+from physanim_jax.io import atomic_write_text
+from physanim_jax.ragdoll.builder import build_ragdoll
+from physanim_jax.rig.loaders import load
+from physanim_jax.rig.serialize import motion_from_dict, motion_to_dict, rig_from_dict, rig_to_dict
+from physanim_jax.rig.skeleton import Motion, Rig
+from physanim_jax.train.config import TrainConfig, to_dict
+from physanim_jax.train.metrics import MetricsLogger, Progress
+from physanim_jax.train.ppo import TrainState, make_trainer, state_shardings
+
+CHARACTER_VERSION = 1
+"""Bumped when the checkpoint's "character" item changes meaning."""
+
+
+def load_character(config: TrainConfig) -> tuple[Rig, list[Motion]]:
+    """The rig and clips `config.rig` names (the bundled CMU walk when its path is None)."""
+    src = config.rig
+    return load(src.path or DEFAULT_CHARACTER, src.motions, scale=src.scale)
+
+
+def make_env(config: TrainConfig, rig: Rig, motions: Sequence[Motion]) -> DReConEnv:
+    """The DReCon environment of `config` for this character (builds its ragdoll)."""
+    return DReConEnv(build_ragdoll(rig, motions, config.ragdoll), motions, config.env)
+
+
+def character_description(env: DReConEnv, rig: Rig, motions: Sequence[Motion]) -> dict:
+    """What a checkpoint stores to rebuild `env` and export its policy with no other file."""
+    return {
+        "version": CHARACTER_VERSION,
+        "rig": rig_to_dict(rig),
+        "motions": [motion_to_dict(m) for m in motions],
+        "ragdoll_xml": env.ragdoll.xml,
+        "observation_size": env.observation_size,
+        "action_size": env.action_size,
+        "observation_layout": env.observation_layout,
+        "action_names": list(env.ragdoll.hinge_names),
+        "control_dt": env.config.control_dt,
+    }
+
+
+def env_from_character(character: dict, config: TrainConfig, where: str = "checkpoint") -> tuple[DReConEnv, Rig, list[Motion]]:
+    """Rebuild a checkpoint's environment from its stored character; the regenerated ragdoll
+    must match the stored MJCF exactly, or the policy would drive a different body."""
+    if character.get("version") != CHARACTER_VERSION:
+        raise CheckpointError(
+            where, f"character description version {character.get('version')!r}, this version reads {CHARACTER_VERSION}"
+        )
+    rig = rig_from_dict(character["rig"])
+    motions = [motion_from_dict(m) for m in character["motions"]]
+    env = make_env(config, rig, motions)
+    if env.ragdoll.xml != character["ragdoll_xml"]:
+        raise CheckpointError(
+            where, "the ragdoll rebuilt from the stored rig differs from the stored one (another physanim-jax version?)"
+        )
+    return env, rig, motions
+
+
+class TrainResult(NamedTuple):
+    state: TrainState
+    env_steps: int
+    metrics: dict
+    run_dir: Path
+
+
+def _check_same_task(path: str, saved: dict, config: TrainConfig) -> None:
+    """Only the experiment's bookkeeping may change between a run and its resumption."""
+    now = to_dict(config)
+    diffs = [
+        f"{section}.{k}: {saved.get(section, {}).get(k)!r} -> {v!r}"
+        for section in ("rig", "ragdoll", "env", "ppo")
+        for k, v in now[section].items()
+        if saved.get(section, {}).get(k) != v
+    ]
+    if saved.get("experiment", {}).get("seed") != now["experiment"]["seed"]:
+        diffs.append(f"experiment.seed: {saved.get('experiment', {}).get('seed')!r} -> {now['experiment']['seed']!r}")
+    if diffs:
+        raise CheckpointError(
+            path,
+            "this run folder's checkpoint was trained with another config ("
+            + "; ".join(diffs)
+            + "); use a new run folder or resume=false",
+        )
+
+
+def train(
+    config: TrainConfig, run_dir: str | os.PathLike, on_iteration: Callable[[int, dict], None] | None = None
+) -> TrainResult:
+    """Train (or resume) the run in `run_dir` to `config.experiment.total_env_steps`.
+
+    on_iteration(env_steps, metrics) is called after each iteration (a progress hook; an
+    exception raised there stops the run, after any checkpoint being written is finished).
+    """
+    exp, ppo = config.experiment, config.ppo
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rig, motions = load_character(config)
+    env = make_env(config, rig, motions)
+    batch = ppo.batch_size
+    num_iterations = max(math.ceil(exp.total_env_steps / batch), 1)
+    trainer = make_trainer(env, ppo, num_iterations)
+    character = character_description(env, rig, motions)
+    config_dict = to_dict(config)
+    atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2) + "\n")
+
+    ckpt = Checkpointer(run_dir / "checkpoints", keep=exp.keep_checkpoints)
+    key = jax.random.key(exp.seed)
+    if exp.resume and ckpt.latest_step() is not None:
+        abstract = jax.eval_shape(trainer.init, key)
+        abstract = jax.tree.map(
+            lambda a, s: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=s), abstract, state_shardings(abstract, trainer.mesh)
+        )
+        _, saved_config, _ = ckpt.restore_metadata()
+        _check_same_task(str(ckpt.directory), saved_config, config)
+        _, state, _, _ = ckpt.restore(abstract)
+    else:
+        if ckpt.latest_step() is not None:
+            raise CheckpointError(
+                ckpt.directory, "holds checkpoints and resume is off; use a new run folder so nothing is overwritten"
+            )
+        state = trainer.init(key)
+    start = int(state.iteration)
+
+    metrics: dict = {}
+    try:
+        with (
+            MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard) as log,
+            Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress) as progress,
+        ):
+            for it in range(start, num_iterations):
+                t0 = time.perf_counter()
+                state, metrics = trainer.iterate(state)
+                metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                seconds = time.perf_counter() - t0
+                metrics["perf/env_steps_per_s"] = batch / seconds
+                metrics["perf/iteration_s"] = seconds
+                steps = (it + 1) * batch
+                done = it + 1 == num_iterations
+                if (it + 1) % exp.log_every == 0 or done:
+                    log.log(steps, metrics)
+                if (it + 1) % exp.checkpoint_every == 0 or done:
+                    ckpt.save(steps, state, config_dict, character)
+                progress.update(batch, metrics)
+                if on_iteration is not None:
+                    on_iteration(steps, metrics)
+    finally:
+        ckpt.close()
+    if exp.plot:
+        from physanim_jax.train.plot import plot_run
+
+        plot_run(run_dir)
+    return TrainResult(state, num_iterations * batch, metrics, run_dir)

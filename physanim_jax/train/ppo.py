@@ -1,0 +1,212 @@
+"""PPO as pure functions: `make_trainer(env, config, num_iterations) -> Trainer(init, iterate)`.
+
+`iterate` is one whole PPO iteration under one `jax.jit`: a `lax.scan` rollout of the batched,
+auto-resetting environment, the normaliser update, GAE, then `num_epochs` x `num_minibatches`
+SGD steps as nested scans. The host loop (`loop.py`) only logs and checkpoints between calls.
+
+Data parallel: the environment batch is sharded over every local device (a 1-D mesh, axis
+"data"); parameters, optimiser state and the normaliser are replicated. Under `jit`, XLA inserts
+the cross-device reductions (gradient means, normaliser sums), so one device is the degenerate
+case of the same program, and several hosts work the same once `jax.distributed.initialize()`
+has made their devices one global mesh.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from physanim_jax.env.wrappers import AutoReset, Batched
+from physanim_jax.train import losses, normalizer
+from physanim_jax.train import networks as nets
+from physanim_jax.train.config import PPOConfig
+
+
+class TrainState(struct.PyTreeNode):
+    """Everything a run needs to continue exactly: learned parameters, Adam's moments and step
+    count (which drives the learning-rate schedule), the observation statistics, every
+    environment's state, the running episode tallies, the key, and the iteration counter."""
+
+    params: nets.Params
+    opt_state: Any
+    normalizer: normalizer.NormalizerState
+    env_state: Any
+    episode_return: jax.Array
+    episode_length: jax.Array
+    key: jax.Array
+    iteration: jax.Array
+
+
+class Trainer(NamedTuple):
+    """init(key) -> TrainState; iterate(TrainState) -> (TrainState, metrics: dict of scalars).
+    Both jitted; `iterate` donates its input."""
+
+    init: Callable[[jax.Array], TrainState]
+    iterate: Callable[[TrainState], tuple[TrainState, dict]]
+    networks: nets.Networks
+    mesh: Mesh
+
+
+class Transition(NamedTuple):
+    """One rollout step, [B, ...] (stacked to [T, B, ...] by the scan)."""
+
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    reward: jax.Array
+    termination: jax.Array
+    truncation: jax.Array
+    metrics: dict
+    episode_return: jax.Array
+    episode_length: jax.Array
+
+
+def make_optimizer(config: PPOConfig, num_iterations: int) -> optax.GradientTransformation:
+    """Global-norm clipping then Adam, with the configured learning-rate schedule."""
+    num_updates = max(num_iterations * config.num_epochs * config.num_minibatches, 1)
+    if config.lr_schedule == "linear":
+        lr = optax.linear_schedule(config.learning_rate, 0.0, num_updates)
+    else:
+        lr = config.learning_rate
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
+
+
+def make_mesh(num_envs: int) -> Mesh:
+    """A 1-D mesh over every device (all hosts' once `jax.distributed` is initialised)."""
+    devices = jax.devices()
+    if num_envs % len(devices):
+        raise ValueError(f"num_envs ({num_envs}) must be divisible by the number of devices ({len(devices)})")
+    return Mesh(np.asarray(devices), ("data",))
+
+
+def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
+    """Environment states and episode tallies split along their batch axis; the rest replicated."""
+    data = NamedSharding(mesh, PartitionSpec("data"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+    shardings = jax.tree.map(lambda _: replicated, state)
+    batched = lambda tree: jax.tree.map(lambda _: data, tree)
+    return shardings.replace(
+        env_state=batched(state.env_state),
+        episode_return=batched(state.episode_return),
+        episode_length=batched(state.episode_length),
+    )
+
+
+def make_trainer(env, config: PPOConfig, num_iterations: int) -> Trainer:
+    """PPO on `env` (an unbatched env with `reset(key)` / `step(state, action)`, such as
+    `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length."""
+    batched = Batched(AutoReset(env))
+    networks = nets.make_networks(env.observation_size, env.action_size, config)
+    optimizer = make_optimizer(config, num_iterations)
+    mesh = make_mesh(config.num_envs)
+    B, T, M = config.num_envs, config.unroll_length, config.num_minibatches
+
+    def init_state(key):
+        k_params, k_env, key = jax.random.split(key, 3)
+        params = networks.init(k_params)
+        return TrainState(
+            params=params,
+            opt_state=optimizer.init(params),
+            normalizer=normalizer.init(networks.observation_size),
+            env_state=batched.reset(k_env, B),
+            episode_return=jnp.zeros(B, jnp.float32),
+            episode_length=jnp.zeros(B, jnp.float32),
+            key=key,
+            iteration=jnp.zeros((), jnp.int32),
+        )
+
+    def rollout(ts: TrainState, key):
+        def one_step(carry, k):
+            env_state, ep_ret, ep_len = carry
+            mean, log_std = networks.policy(ts.params, ts.normalizer, env_state.obs)
+            action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
+            nxt = batched.step(env_state, action)
+            ep_ret = ep_ret + nxt.reward
+            ep_len = ep_len + 1.0
+            transition = Transition(
+                obs=env_state.obs,
+                action=action,
+                log_prob=nets.gaussian_log_prob(mean, log_std, action),
+                reward=nxt.reward,
+                termination=nxt.done * (1.0 - nxt.truncated),
+                truncation=nxt.truncated,
+                metrics=nxt.metrics,
+                episode_return=ep_ret,
+                episode_length=ep_len,
+            )
+            keep = 1.0 - nxt.done
+            return (nxt, ep_ret * keep, ep_len * keep), transition
+
+        carry = (ts.env_state, ts.episode_return, ts.episode_length)
+        return jax.lax.scan(one_step, carry, jax.random.split(key, T))
+
+    def sgd_step(carry, batch: losses.Batch):
+        params, opt_state, norm = carry
+        grads, metrics = jax.grad(losses.ppo_loss, has_aux=True)(params, norm, batch, networks, config)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state, norm), metrics
+
+    def epoch(carry, key, data: losses.Batch):
+        perm = jax.random.permutation(key, T * B)
+        minibatches = jax.tree.map(lambda x: jnp.reshape(x[perm], (M, -1) + x.shape[1:]), data)
+        return jax.lax.scan(sgd_step, carry, minibatches)
+
+    def iterate(ts: TrainState):
+        key, k_roll, k_sgd = jax.random.split(ts.key, 3)
+        (env_state, ep_ret, ep_len), tr = rollout(ts, k_roll)
+        norm = normalizer.update(ts.normalizer, tr.obs) if config.normalize_observations else ts.normalizer
+        values = networks.value(ts.params, norm, tr.obs)
+        bootstrap = networks.value(ts.params, norm, env_state.obs)
+        reward = tr.reward * config.reward_scaling
+        adv, target = losses.compute_gae(
+            reward, values, bootstrap, tr.termination, tr.truncation, config.gamma, config.gae_lambda
+        )
+        flat = lambda x: jnp.reshape(x, (T * B,) + x.shape[2:])
+        data = losses.Batch(flat(tr.obs), flat(tr.action), flat(tr.log_prob), flat(adv), flat(target))
+        carry = (ts.params, ts.opt_state, norm)
+        carry, loss_metrics = jax.lax.scan(lambda c, k: epoch(c, k, data), carry, jax.random.split(k_sgd, config.num_epochs))
+        params, opt_state, norm = carry
+        new = ts.replace(
+            params=params, opt_state=opt_state, normalizer=norm, env_state=env_state, episode_return=ep_ret, episode_length=ep_len,
+            key=key, iteration=ts.iteration + 1,
+        )  # fmt: skip
+        return new, rollout_metrics(tr, values, target) | jax.tree.map(jnp.mean, loss_metrics) | {
+            "policy/std": jnp.mean(jnp.exp(params.policy.log_std))
+        }
+
+    abstract = jax.eval_shape(init_state, jax.random.key(0))
+    shardings = state_shardings(abstract, mesh)
+    replicated = NamedSharding(mesh, PartitionSpec())
+    return Trainer(
+        init=jax.jit(init_state, out_shardings=shardings),
+        iterate=jax.jit(iterate, in_shardings=(shardings,), out_shardings=(shardings, replicated), donate_argnums=0),
+        networks=networks,
+        mesh=mesh,
+    )
+
+
+def rollout_metrics(tr: Transition, values: jax.Array, targets: jax.Array) -> dict:
+    """Per-iteration diagnostics from a [T, B] rollout: the mean reward and each logged env
+    metric (reward terms, termination and truncation flags, per step), finished episodes'
+    mean return and length (NaN when none finished), the termination rate (failures per
+    step), and the value function's explained variance."""
+    done = tr.termination + tr.truncation
+    finished = jnp.sum(done)
+    per_episode = lambda x: jnp.where(finished > 0, jnp.sum(x * done) / jnp.maximum(finished, 1.0), jnp.nan)
+    var = jnp.var(targets)
+    out = {
+        "rollout/reward": jnp.mean(tr.reward),
+        "rollout/termination_rate": jnp.mean(tr.termination),
+        "episode/return": per_episode(tr.episode_return),
+        "episode/length": per_episode(tr.episode_length),
+        "episode/count": finished,
+        "value/explained_variance": jnp.where(var > 0, 1.0 - jnp.var(targets - values) / jnp.maximum(var, 1e-12), jnp.nan),
+    }
+    return out | {k: jnp.mean(v) for k, v in tr.metrics.items()}

@@ -1,0 +1,131 @@
+"""Checkpoints through the real training loop: exact resume, keep-k, what a checkpoint holds,
+and clear errors for corrupted, incompatible or unexpected checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from physanim_jax.checkpoints import CheckpointError, Checkpointer
+from physanim_jax.train.config import TrainConfig, from_dict
+from physanim_jax.train.loop import env_from_character, train
+from physanim_jax.train.metrics import read_metrics
+
+BATCH = tiny_config().ppo.batch_size
+
+
+class Interrupt(Exception):
+    pass
+
+
+def leaves(state) -> list[np.ndarray]:
+    return [np.asarray(jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x) for x in jax.tree.leaves(state)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    run = tmp_path_factory.mktemp("uninterrupted")
+    return train(tiny_config(iterations=4), run)
+
+
+def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
+    config = tiny_config(iterations=4)
+
+    def crash_after_third(steps, metrics):
+        if steps == 3 * BATCH:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        train(config, tmp_path, on_iteration=crash_after_third)
+    assert Checkpointer(tmp_path / "checkpoints").latest_step() == 2 * BATCH
+    assert [r["step"] for r in read_metrics(tmp_path)] == [BATCH, 2 * BATCH, 3 * BATCH]
+
+    resumed = train(config, tmp_path)
+    # The whole state (parameters, Adam, normaliser, every environment, keys) is bit-identical.
+    for a, b in zip(leaves(uninterrupted.state), leaves(resumed.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    rows = read_metrics(tmp_path)
+    assert [r["step"] for r in rows] == [BATCH * i for i in (1, 2, 3, 4)]
+    reference = read_metrics(uninterrupted.run_dir)
+    for mine, theirs in zip(rows, reference, strict=True):
+        for k, v in theirs.items():
+            if not k.startswith("perf/") and k != "time":
+                assert mine[k] == v or (np.isnan(mine[k]) and np.isnan(v)), k
+
+
+def test_checkpoint_contents_and_keep(uninterrupted):
+    ckpt = Checkpointer(uninterrupted.run_dir / "checkpoints")
+    # checkpoint_every=2 over 4 iterations: steps 2 and 4 (the end), keep 3.
+    assert ckpt.all_steps() == [2 * BATCH, 4 * BATCH]
+    step, config, character = ckpt.restore_metadata()
+    assert step == 4 * BATCH
+    assert from_dict(TrainConfig, config) == tiny_config(iterations=4)
+    env, rig, motions = env_from_character(character, from_dict(TrainConfig, config))
+    assert env.observation_size == character["observation_size"] == 129
+    assert env.action_size == character["action_size"] == 42
+    assert character["observation_layout"][-1]["name"] == "previous_smoothed_actions"
+    assert len(motions) == 1 and motions[0].translations.shape[0] == 994
+    assert json.loads((uninterrupted.run_dir / "config.json").read_text()) == config
+
+
+def test_keep_last_k(tmp_path):
+    config = tiny_config(iterations=4)
+    config = dataclasses.replace(config, experiment=dataclasses.replace(config.experiment, checkpoint_every=1, keep_checkpoints=2))
+    train(config, tmp_path)
+    assert Checkpointer(tmp_path / "checkpoints").all_steps() == [3 * BATCH, 4 * BATCH]
+    assert not list((tmp_path / "checkpoints").glob("*tmp*"))
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_corrupted_checkpoint_is_a_clear_error(uninterrupted, tmp_path):
+    run = copy_run(uninterrupted.run_dir, tmp_path / "run")
+    state_dir = run / "checkpoints" / str(4 * BATCH) / "state"
+    files = [p for p in state_dir.rglob("*") if p.is_file() and p.stat().st_size > 0 and "metadata" not in p.name]
+    assert files
+    for p in files:
+        p.write_bytes(b"\0garbage" * 8)
+    config = tiny_config(iterations=6)
+    with pytest.raises(CheckpointError, match=str(4 * BATCH)):
+        train(config, run)
+
+
+def test_other_config_refuses_to_resume(uninterrupted, tmp_path):
+    run = copy_run(uninterrupted.run_dir, tmp_path / "run")
+    config = tiny_config(iterations=6)
+    other = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, policy_hidden=(16, 16)))
+    with pytest.raises(CheckpointError, match=r"ppo\.policy_hidden"):
+        train(other, run)
+
+
+def test_incompatible_shapes_are_named(uninterrupted):
+    ckpt = Checkpointer(uninterrupted.run_dir / "checkpoints")
+    state = uninterrupted.state
+    wrong = state.replace(episode_return=jax.ShapeDtypeStruct((3,), np.float32))
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), wrong)
+    with pytest.raises(CheckpointError, match="episode_return"):
+        ckpt.restore(abstract)
+
+
+def test_existing_checkpoints_without_resume_are_not_overwritten(uninterrupted, tmp_path):
+    run = copy_run(uninterrupted.run_dir, tmp_path / "run")
+    config = tiny_config(iterations=4, resume=False)
+    with pytest.raises(CheckpointError, match="resume is off"):
+        train(config, run)
+    assert Checkpointer(run / "checkpoints").all_steps() == [2 * BATCH, 4 * BATCH]
+
+
+def test_no_checkpoint_is_a_clear_error(tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        Checkpointer(tmp_path / "empty").restore_metadata()
