@@ -19,3 +19,6 @@ progress: true
 tensorboard: true
 # Write training_curves.png at the end of the run.
 plot: true
+# Call `jax.distributed.initialize()` first, for one run across several hosts (it detects SLURM,
+# Open MPI and other cluster launchers); only process 0 logs and plots.
+distributed: false

@@ -29,26 +29,28 @@ def _task(cfg) -> float:
     return ret
 
 
-def _writable(node) -> None:
+def schema():
+    """`TrainConfig` as an OmegaConf node Hydra can merge the groups and overrides into (frozen
+    dataclasses make read-only nodes, so every node is made writable; the types still hold)."""
     from omegaconf import DictConfig, OmegaConf
 
-    OmegaConf.set_readonly(node, False)
-    if isinstance(node, DictConfig):
-        for key in node:
-            child = node._get_node(key)
-            if isinstance(child, DictConfig):
-                _writable(child)
-            else:
-                OmegaConf.set_readonly(child, False)
+    from physanim_jax.train.config import TrainConfig
+
+    def writable(node):
+        OmegaConf.set_readonly(node, False)
+        if isinstance(node, DictConfig):
+            for key in node:
+                writable(node._get_node(key))
+
+    node = OmegaConf.structured(TrainConfig)
+    writable(node)
+    return node
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run Hydra on `argv` (default: the process's arguments), e.g. `experiment=smoke -m ppo.learning_rate=1e-4,3e-4`."""
     import hydra
     from hydra.core.config_store import ConfigStore
-    from omegaconf import OmegaConf
-
-    from physanim_jax.train.config import TrainConfig
 
     if not (CONFIG_DIR / "train.yaml").is_file():
         print(
@@ -56,10 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    schema = OmegaConf.structured(TrainConfig)
-    # Frozen dataclasses make read-only nodes; the groups and overrides must write into them.
-    _writable(schema)
-    ConfigStore.instance().store(name="train_schema", node=schema)
+    ConfigStore.instance().store(name="train_schema", node=schema())
     if argv is not None:
         sys.argv = [sys.argv[0], *argv]
     hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")(_task)()

@@ -126,6 +126,9 @@ class ExperimentConfig:
     """Also write TensorBoard event files (metrics.jsonl and metrics.csv are always written)."""
     plot: bool = True
     """Write training_curves.png at the end of the run."""
+    distributed: bool = False
+    """Call `jax.distributed.initialize()` first, for one run across several hosts (it detects
+    SLURM, Open MPI and other cluster launchers); only process 0 logs and plots."""
 
 
 @dataclasses.dataclass(frozen=True)

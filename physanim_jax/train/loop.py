@@ -115,6 +115,10 @@ def train(
     exception raised there stops the run, after any checkpoint being written is finished).
     """
     exp, ppo = config.experiment, config.ppo
+    if exp.distributed and not jax.distributed.is_initialized():
+        jax.distributed.initialize()
+    # Every process trains its share; one writes the logs (checkpoints are collective: orbax).
+    lead = jax.process_index() == 0
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     rig, motions = load_character(config)
@@ -124,7 +128,8 @@ def train(
     trainer = make_trainer(env, ppo, num_iterations)
     character = character_description(env, rig, motions)
     config_dict = to_dict(config)
-    atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2) + "\n")
+    if lead:
+        atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2) + "\n")
 
     ckpt = Checkpointer(run_dir / "checkpoints", keep=exp.keep_checkpoints)
     key = jax.random.key(exp.seed)
@@ -168,7 +173,7 @@ def train(
                     on_iteration(steps, metrics)
     finally:
         ckpt.close()
-    if exp.plot:
+    if exp.plot and lead:
         from physanim_jax.train.plot import plot_run
 
         plot_run(run_dir)

@@ -83,7 +83,11 @@ class MetricsLogger:
     will be logged again), so the run ends with one row per logged step.
     """
 
-    def __init__(self, run_dir: str | os.PathLike, start_step: int = 0, tensorboard: bool = True):
+    def __init__(self, run_dir: str | os.PathLike, start_step: int = 0, tensorboard: bool = True, enabled: bool = True):
+        self.enabled = enabled
+        self._closed = False
+        if not enabled:  # another process of a multi-host run writes the logs
+            return
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.start_step = int(start_step)
@@ -137,6 +141,8 @@ class MetricsLogger:
         the JSONL, empty cells in the CSV, and are left out of TensorBoard."""
         if self._closed:
             raise RuntimeError("MetricsLogger.log after close()")
+        if not self.enabled:
+            return
         step = int(step)
         for k in _RESERVED:
             if k in metrics:
@@ -187,6 +193,8 @@ class MetricsLogger:
         if self._closed:
             return
         self._closed = True
+        if not self.enabled:
+            return
         self._jsonl.close()
         self._csv.close()
         if self._writer is not None:

@@ -1,0 +1,115 @@
+"""The Hydra experiments: configs/ mirrors the typed configs, composes into a `TrainConfig`,
+and a two-job multirun trains two runs, each in its own folder; `physanim plot` draws one."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import yaml
+from conftest import ROOT, subprocess_env
+
+from physanim_jax.checkpoints import Checkpointer
+from physanim_jax.cli import main
+from physanim_jax.env import EnvConfig
+from physanim_jax.ragdoll import RagdollConfig
+from physanim_jax.train.config import ExperimentConfig, PPOConfig, RigSource, TrainConfig, from_dict, to_dict
+from physanim_jax.train.metrics import read_metrics
+
+CONFIGS = ROOT / "configs"
+DEFAULTS = {
+    "rig/cmu_walk.yaml": RigSource(),
+    "ragdoll/default.yaml": RagdollConfig(),
+    "env/drecon.yaml": EnvConfig(),
+    "ppo/default.yaml": PPOConfig(),
+    "experiment/default.yaml": ExperimentConfig(),
+}
+
+
+@pytest.mark.parametrize("name", sorted(DEFAULTS))
+def test_default_yaml_mirrors_the_dataclass(name):
+    assert yaml.safe_load((CONFIGS / name).read_text()) == to_dict(DEFAULTS[name])
+
+
+def test_every_group_file_is_a_valid_config():
+    sections = {"rig": RigSource, "ragdoll": RagdollConfig, "env": EnvConfig, "ppo": PPOConfig, "experiment": ExperimentConfig}
+    for section, cls in sections.items():
+        files = sorted((CONFIGS / section).glob("*.yaml"))
+        assert files, section
+        for f in files:
+            from_dict(cls, yaml.safe_load(f.read_text()), where=str(f))
+
+
+def compose(overrides):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    from physanim_jax.train.app import schema
+
+    ConfigStore.instance().store(name="train_schema", node=schema())
+    with initialize_config_dir(str(CONFIGS), version_base="1.3"):
+        cfg = hydra_compose("train", overrides=overrides)
+    return from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
+
+
+def test_compose_defaults_and_overrides():
+    assert compose([]) == TrainConfig()
+    config = compose(["ppo=small", "env=drecon_residual", "ppo.learning_rate=1e-4", "rig.motions=[a.bvh]"])
+    assert config.ppo.num_envs == 64 and config.ppo.learning_rate == 1e-4
+    assert config.env.motor == "residual"
+    assert config.rig.motions == ("a.bvh",)
+
+
+def test_unknown_key_or_wrong_type_is_an_error():
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException, match="lerning_rate"):
+        compose(["ppo.lerning_rate=1e-4"])
+    with pytest.raises(ValueError, match="lerning_rate"):  # forced in with "+": the dataclass refuses it
+        compose(["+ppo.lerning_rate=1e-4"])
+    with pytest.raises(ConfigCompositionException, match="num_envs"):
+        compose(["ppo.num_envs=many"])
+
+
+TINY = [
+    "ppo=small",
+    "ppo.num_envs=16",
+    "ppo.unroll_length=8",
+    "ppo.num_minibatches=2",
+    "ppo.policy_hidden=[32,32]",
+    "ppo.value_hidden=[32,32]",
+    "env.physics=mujoco",
+    "experiment.total_env_steps=256",
+    "experiment.progress=false",
+    "experiment.tensorboard=false",
+]
+
+
+def test_two_job_multirun(tmp_path):
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "-m", *TINY, "experiment.seed=0,1", f"hydra.sweep.dir={sweep}"]
+    proc = subprocess.run(cmd, env=subprocess_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    runs = sorted(p for p in sweep.iterdir() if p.is_dir() and (p / "config.json").exists())
+    assert len(runs) == 2, list(sweep.iterdir())
+    assert [r.name.split("experiment.seed=")[1].split(",")[0] for r in runs] == ["0", "1"]
+    finals = []
+    for run in runs:
+        assert Checkpointer(run / "checkpoints").latest_step() == 256
+        rows = read_metrics(run)
+        assert [r["step"] for r in rows] == [128, 256]
+        assert (run / "training_curves.png").stat().st_size > 10_000
+        finals.append(rows[-1]["loss/total"])
+    assert finals[0] != finals[1]  # the seeds really differ
+
+    out = tmp_path / "curves.png"
+    assert main(["plot", str(runs[0]), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_of_a_folder_without_metrics_is_an_error(tmp_path, capsys):
+    assert main(["plot", str(tmp_path)]) == 2
+    assert "metrics" in capsys.readouterr().err
