@@ -173,11 +173,15 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
         return from_dict(hint, value, where)
     origin = typing.get_origin(hint)
     if origin is tuple:
-        ((item, *_),) = [typing.get_args(hint)]
+        if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__iter__"):
+            raise ValueError(f"config {where}: expected a list, got {value!r}")
+        item = typing.get_args(hint)[0]
         return tuple(_convert(item, v, where) for v in value)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         return None if value is None else _convert(args[0], value, where)
-    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+    if hint in (float, int) and isinstance(value, bool):
+        raise ValueError(f"config {where}: expected a number, got {value!r}")
+    if hint is float and isinstance(value, int):
         return float(value)
     return value

@@ -179,3 +179,10 @@ def test_every_yaml_option_loads(path):
     data = _yaml(path)
     cls = SECTIONS[path.parent.name]
     assert isinstance(from_dict(cls, data, path.parent.name), cls)
+
+
+def test_a_string_for_a_list_or_a_bool_for_a_number_is_an_error():
+    with pytest.raises(ValueError, match="rig.motions"):
+        from_dict(TrainConfig, {"rig": {"motions": "run.bvh"}})
+    with pytest.raises(ValueError, match="ppo.learning_rate"):
+        from_dict(TrainConfig, {"ppo": {"learning_rate": True}})

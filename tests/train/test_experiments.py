@@ -113,3 +113,11 @@ def test_two_job_multirun(tmp_path):
 def test_plot_of_a_folder_without_metrics_is_an_error(tmp_path, capsys):
     assert main(["plot", str(tmp_path)]) == 2
     assert "metrics" in capsys.readouterr().err
+
+
+def test_physanim_train_is_the_hydra_app(capsys):
+    # --cfg job: Hydra prints the composed config and stops before the task runs.
+    assert main(["train", "--cfg", "job", "ppo=small", "experiment.seed=7"]) == 0
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["ppo"]["num_envs"] == 64 and printed["experiment"]["seed"] == 7
+    assert from_dict(TrainConfig, printed).ppo == from_dict(PPOConfig, yaml.safe_load((CONFIGS / "ppo" / "small.yaml").read_text()))
