@@ -12,6 +12,7 @@ and gradient-norm clip. `--quick` only changes the defaults (tiny sizes for a sm
 
 What is timed, per trainer: `--warmup` untimed iterations (compilation happens there), then
 `--iterations` iterations, each one device call timed on its own to its result being ready.
+The two trainers take turns, one iteration each (see `measure`).
 - ours: `physanim_jax.train.ppo.make_trainer(...).iterate`, one jitted call per iteration,
   timed here with `block_until_ready`.
 - Brax: `brax.training.agents.ppo.train.train` on `BraxDReCon` (below), set to one training
@@ -22,7 +23,7 @@ What is timed, per trainer: `--warmup` untimed iterations (compilation happens t
   shapes and shardings), hence the default of 2 warm-up iterations for both trainers.
 
 Reported: the median env-steps/s of the timed iterations, the best, every timed rate, and the
-warm-up seconds. Differences left in place (each small next to physics and SGD): Brax's
+warm-up seconds. Differences left in place, each a design choice of one trainer: Brax's
 auto-reset restores each env's cached first state where ours draws a fresh reset; Brax's
 policy is a tanh-squashed Gaussian, ours an unsquashed one clipped by the env; Brax's
 minibatches are whole unrolls, ours single transitions; Brax's learning rate is constant,
@@ -38,6 +39,7 @@ import functools
 import statistics
 import time
 import traceback
+from typing import Callable
 
 import flax.linen as nn
 import jax
@@ -55,19 +57,21 @@ QUICK = dict(envs=16, unroll=8, minibatches=2, epochs=1, iterations=3)
 
 
 def summary(rates: list[float], warmup_s: list[float]) -> dict:
+    """One trainer's result: rates (env-steps/s) of the timed iterations, seconds of the warm-up ones."""
     return {"median": statistics.median(rates), "best": max(rates), "rates": rates, "warmup_s": warmup_s}
 
 
-def measure_ours(env: DReConEnv, cfg: PPOConfig, warmup: int, iterations: int) -> dict:
-    """Our PPO: env-steps/s of each timed `iterate` call, and the warm-up calls' seconds."""
-    trainer = make_trainer(env, cfg, num_iterations=warmup + iterations)
-    ts = jax.block_until_ready(trainer.init(jax.random.key(0)))
-    seconds = []
-    for _ in range(warmup + iterations):
+class Ours:
+    """Our PPO, built and initialised up front; `step()` runs one iteration and returns its seconds."""
+
+    def __init__(self, env: DReConEnv, cfg: PPOConfig, calls: int):
+        self.trainer = make_trainer(env, cfg, num_iterations=calls)
+        self.state = jax.block_until_ready(self.trainer.init(jax.random.key(0)))
+
+    def step(self) -> float:
         t = time.perf_counter()
-        ts, metrics = jax.block_until_ready(trainer.iterate(ts))
-        seconds.append(time.perf_counter() - t)
-    return summary([cfg.batch_size / s for s in seconds[warmup:]], seconds[:warmup])
+        self.state, _ = jax.block_until_ready(self.trainer.iterate(self.state))
+        return time.perf_counter() - t
 
 
 def make_brax_env(env: DReConEnv):
@@ -116,8 +120,9 @@ def _device_put_replicated(x, devices):
     return jax.tree.map(lambda a: jax.device_put(np.stack([np.asarray(a)] * len(devices)), sharding), x)
 
 
-def measure_brax(env: DReConEnv, cfg: PPOConfig, warmup: int, iterations: int) -> dict:
-    """Brax's PPO: its `training/sps` of each timed training call, and the warm-up calls' seconds."""
+def run_brax(env: DReConEnv, cfg: PPOConfig, calls: int, between: Callable[[], None]) -> tuple[list[float], list[float]]:
+    """Brax's PPO for `calls` iterations: (its `training/sps` of each, their seconds), calling
+    `between()` after each one (from progress_fn, while Brax waits)."""
     try:
         jax.device_put_replicated  # noqa: B018  (jax < 0.10 has it; jax 0.10 raises AttributeError)
     except AttributeError:
@@ -131,8 +136,8 @@ def measure_brax(env: DReConEnv, cfg: PPOConfig, warmup: int, iterations: int) -
     def progress(step, metrics):
         sps.append(float(metrics["training/sps"]))
         walltime.append(float(metrics["training/walltime"]))  # cumulative training-call seconds
+        between()
 
-    calls = warmup + iterations
     network_factory = functools.partial(
         ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=cfg.policy_hidden, value_hidden_layer_sizes=cfg.value_hidden,
         activation=nn.elu,
@@ -167,17 +172,50 @@ def measure_brax(env: DReConEnv, cfg: PPOConfig, warmup: int, iterations: int) -
     )
     if len(sps) != calls:
         raise RuntimeError(f"expected {calls} progress_fn calls from Brax, got {len(sps)}")
-    seconds = np.diff([0.0, *walltime]).tolist()
-    return summary(sps[warmup:], seconds[:warmup])
+    return sps, np.diff([0.0, *walltime]).tolist()
 
 
-def run_column(fn, *args) -> dict:
-    """`fn(*args)`, or {"error": its exception in one line} after printing the traceback."""
-    try:
-        return fn(*args)
-    except Exception as e:  # noqa: BLE001  (one trainer failing still lets the other report)
-        traceback.print_exc()
-        return {"error": f"{type(e).__name__}: {e}".splitlines()[0][:300]}
+def error(e: Exception) -> dict:
+    """A failed column: the exception in one line (its traceback is printed)."""
+    traceback.print_exc()
+    return {"error": f"{type(e).__name__}: {e}".splitlines()[0][:300]}
+
+
+def measure(env: DReConEnv, cfg: PPOConfig, warmup: int, iterations: int, trainers: list[str]) -> dict:
+    """{trainer: median/best/each env-steps/s of the timed iterations, warm-up seconds} or {"error"}.
+
+    With both trainers, ours runs one iteration after each of Brax's (inside Brax's progress_fn),
+    so that both see the same machine at nearly the same time: on a shared CPU, rates measured
+    minutes apart drifted by up to 2x here, which sequential runs would put into the ratio.
+    """
+    calls = warmup + iterations
+    results, ours, ours_s = {}, None, []
+    if "ours" in trainers:
+        try:
+            ours = Ours(env, cfg, calls)
+        except Exception as e:  # noqa: BLE001  (one trainer failing still lets the other report)
+            results["ours"] = error(e)
+
+    def ours_step():
+        nonlocal ours
+        if ours is None or len(ours_s) >= calls:
+            return
+        try:
+            ours_s.append(ours.step())
+        except Exception as e:  # noqa: BLE001  (caught here, so that it never reads as Brax's failure)
+            results["ours"], ours = error(e), None
+
+    if "brax" in trainers:
+        try:
+            sps, seconds = run_brax(env, cfg, calls, ours_step)
+            results["brax"] = summary(sps[warmup:], seconds[:warmup])
+        except Exception as e:  # noqa: BLE001
+            results["brax"] = error(e)
+    while ours is not None and len(ours_s) < calls:  # ours alone, or the rest after a Brax failure
+        ours_step()
+    if ours is not None:
+        results["ours"] = summary([cfg.batch_size / x for x in ours_s[warmup:]], ours_s[:warmup])
+    return {t: results[t] for t in trainers if t in results}
 
 
 def main() -> None:
@@ -218,8 +256,7 @@ def main() -> None:
     ratios = {}
     for backend in args.physics:
         env = DReConEnv(ragdoll, motions, EnvConfig(physics=backend))
-        fns = {"ours": measure_ours, "brax": measure_brax}
-        results = {t: run_column(fns[t], env, cfg, args.warmup, args.iterations) for t in args.trainers}
+        results = measure(env, cfg, args.warmup, args.iterations, args.trainers)
         print(f"\n[{backend}]  {'trainer':>7s} {'env-steps/s':>12s} {'(best)':>9s}  {'warm-up s':>12s}  each timed iteration")
         for trainer, r in results.items():
             if "error" in r:

@@ -38,6 +38,14 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    from physanim_jax.export.policy import export_policy
+
+    model, sidecar = export_policy(args.checkpoint, args.out, flavour=args.flavour, step=args.step)
+    print(f"Wrote {model} and {sidecar}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -56,6 +64,12 @@ def make_parser() -> argparse.ArgumentParser:
         help="train a controller (Hydra: `physanim train [group=option] [key=value] [-m]`; no arguments: the bundled character)",
         add_help=False,
     )
+    ex = sub.add_parser("export", help="export a checkpoint's policy to ONNX (Unity ML-Agents / Sentis, Unreal NNE) with a JSON sidecar")
+    ex.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
+    ex.add_argument("--out", default="policy.onnx", metavar="ONNX", help="model path (sidecar: same name, .json); default policy.onnx")
+    ex.add_argument("--flavour", choices=("mlagents", "plain"), default="mlagents", help="mlagents: ML-Agents' inputs/outputs; plain: one input, one output")
+    ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+    ex.set_defaults(func=_export)
     pl = sub.add_parser("plot", help="write a PNG of a run's training curves")
     pl.add_argument("run", help="run folder (holds metrics.jsonl)")
     pl.add_argument("--out", metavar="PNG", help="default: RUN/training_curves.png")

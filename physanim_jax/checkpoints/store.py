@@ -136,37 +136,64 @@ class Checkpointer:
             raise CheckpointError(self._step_path(step), "config or character item is missing or not a JSON object")
         return step, out.config, out.character
 
+    def restore_subtree(self, like: dict, step: int | None = None) -> tuple[int, Any]:
+        """(step, arrays) for part of the state without rebuilding the rest (export needs only
+        the policy): `like` maps state fields to abstract trees, e.g. {"params": ...,
+        "normalizer": ...}; the arrays come back as NumPy on the host, whatever devices saved them."""
+        step = self._resolve(step)
+        path = self._step_path(step)
+        target = _abstract_flat(like)
+        saved = _saved_leaves(path)
+        wanted = {k: v for k, v in saved.items() if k in target}
+        _check_compatible(path, wanted, target)
+        device = jax.sharding.SingleDeviceSharding(jax.devices("cpu")[0])
+        # Everything saved is restored (orbax's plain path), placed on the host CPU.
+        full = {k: jax.ShapeDtypeStruct(tuple(m.shape), m.dtype, sharding=device) for k, m in saved.items()}
+        try:
+            out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(full)))
+        except Exception as e:
+            raise CheckpointError(path, f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}") from e
+        flat = {k: np.asarray(out.state[k]) for k in target}
+        _check_finite(path, flat)
+        return step, _from_flat(flat, like)
+
     def restore(self, abstract_state: Any, step: int | None = None) -> tuple[int, Any, dict, dict]:
         """(step, state, config, character), the state restored onto `abstract_state`'s shapes,
         dtypes and shardings (e.g. `jax.eval_shape(trainer.init, key)` with shardings)."""
         step, config, character = self.restore_metadata(step)
         path = self._step_path(step)
         target = _abstract_flat(abstract_state)
-        try:
-            meta = ocp.PyTreeCheckpointer().metadata(path / "state")
-            saved = getattr(meta, "item_metadata", meta)
-            saved = getattr(saved, "tree", saved)
-        except Exception as e:
-            raise CheckpointError(path, f"cannot read the state's metadata: {type(e).__name__}: {e}") from e
-        _check_compatible(path, saved, target)
+        _check_compatible(path, _saved_leaves(path), target)
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))
         except Exception as e:
             raise CheckpointError(path, f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}") from e
-        for name, leaf in out.state.items():
-            a = np.asarray(leaf)
-            if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
-                # NaN cannot come from a healthy run: the env scores blown-up physics as zeros.
-                raise CheckpointError(path, f"the state's {name} holds non-finite values (corrupted)")
+        _check_finite(path, out.state)
         return step, _from_flat(out.state, abstract_state), config, character
 
 
-def _check_compatible(path: Path, saved: Any, target: dict[str, Any]) -> None:
-    """The saved leaves must be the target's, with its shapes, or say where they differ."""
+def _check_finite(path: Path, flat: dict[str, Any]) -> None:
+    for name, leaf in flat.items():
+        a = np.asarray(leaf)
+        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+            # NaN cannot come from a healthy run: the env scores blown-up physics as zeros.
+            raise CheckpointError(path, f"the state's {name} holds non-finite values (corrupted)")
+
+
+def _saved_leaves(path: Path) -> dict[str, Any]:
+    """The step's saved state leaves (name -> array metadata), read without the arrays."""
+    try:
+        meta = ocp.PyTreeCheckpointer().metadata(path / "state")
+        saved = getattr(getattr(meta, "item_metadata", meta), "tree", meta)
+    except Exception as e:
+        raise CheckpointError(path, f"cannot read the state's metadata: {type(e).__name__}: {e}") from e
     if not isinstance(saved, dict):
-        raise CheckpointError(
-            path, f"the state item is not a flat mapping ({type(saved).__name__}); not a physanim-jax checkpoint?"
-        )
+        raise CheckpointError(path, f"the state item is not a flat mapping ({type(saved).__name__}); not a physanim-jax checkpoint?")
+    return saved
+
+
+def _check_compatible(path: Path, saved: dict[str, Any], target: dict[str, Any]) -> None:
+    """The saved leaves must be the target's, with its shapes, or say where they differ."""
     missing = sorted(set(target) - set(saved))
     extra = sorted(set(saved) - set(target))
     if missing or extra:

@@ -24,7 +24,7 @@ from physanim_jax.assets import DEFAULT_CHARACTER
 from physanim_jax.checkpoints import Checkpointer, CheckpointError
 from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.io import atomic_write_text
-from physanim_jax.ragdoll.builder import build_ragdoll
+from physanim_jax.ragdoll.builder import Ragdoll, build_ragdoll
 from physanim_jax.rig.loaders import load
 from physanim_jax.rig.serialize import motion_from_dict, motion_to_dict, rig_from_dict, rig_to_dict
 from physanim_jax.rig.skeleton import Motion, Rig
@@ -62,21 +62,22 @@ def character_description(env: DReConEnv, rig: Rig, motions: Sequence[Motion]) -
     }
 
 
-def env_from_character(character: dict, config: TrainConfig, where: str = "checkpoint") -> tuple[DReConEnv, Rig, list[Motion]]:
-    """Rebuild a checkpoint's environment from its stored character; the regenerated ragdoll
-    must match the stored MJCF exactly, or the policy would drive a different body."""
+def ragdoll_from_character(character: dict, config: TrainConfig, where: str = "checkpoint") -> Ragdoll:
+    """Rebuild a checkpoint's ragdoll from its stored rig and clips; it must match the stored
+    MJCF exactly, or the policy would drive a different body."""
     if character.get("version") != CHARACTER_VERSION:
-        raise CheckpointError(
-            where, f"character description version {character.get('version')!r}, this version reads {CHARACTER_VERSION}"
-        )
-    rig = rig_from_dict(character["rig"])
+        raise CheckpointError(where, f"character description version {character.get('version')!r}, this version reads {CHARACTER_VERSION}")
+    ragdoll = build_ragdoll(rig_from_dict(character["rig"]), [motion_from_dict(m) for m in character["motions"]], config.ragdoll)
+    if ragdoll.xml != character["ragdoll_xml"]:
+        raise CheckpointError(where, "the ragdoll rebuilt from the stored rig differs from the stored one (another physanim-jax version?)")
+    return ragdoll
+
+
+def env_from_character(character: dict, config: TrainConfig, where: str = "checkpoint") -> tuple[DReConEnv, Rig, list[Motion]]:
+    """A checkpoint's environment, rebuilt from its stored character (see `ragdoll_from_character`)."""
+    ragdoll = ragdoll_from_character(character, config, where)
     motions = [motion_from_dict(m) for m in character["motions"]]
-    env = make_env(config, rig, motions)
-    if env.ragdoll.xml != character["ragdoll_xml"]:
-        raise CheckpointError(
-            where, "the ragdoll rebuilt from the stored rig differs from the stored one (another physanim-jax version?)"
-        )
-    return env, rig, motions
+    return DReConEnv(ragdoll, motions, config.env), ragdoll.rig, motions
 
 
 class TrainResult(NamedTuple):

@@ -1,0 +1,93 @@
+"""The JSON sidecar written beside an exported policy: everything an engine integration needs to
+rebuild the character and feed the policy, generated from the same tables the env uses (the
+observation layout is the env's own `observation_layout`, never re-described by hand)."""
+
+from __future__ import annotations
+
+from physanim_jax.env.config import EnvConfig
+from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.ragdoll.dof import AXIS_NAMES
+from physanim_jax.train.config import PPOConfig
+
+SIDECAR_VERSION = 1
+
+MOTOR_FORMULAS = {
+    "absolute": "target = 0.5 * (lower + upper) + y * 0.5 * (upper - lower)",
+    "residual": "target = clip(reference + residual_scale * y, lower, upper)",
+}
+
+
+def _list(a) -> list:
+    return [float(x) for x in a]
+
+
+def make_sidecar(ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConfig, onnx_file: str, flavour: str, step: int) -> dict:
+    """The sidecar as a JSON-able dict (see the module doc)."""
+    topo = ragdoll.topology
+    names = ragdoll.body_names
+    io = (
+        {"input": "obs_0", "outputs": ["version_number", "memory_size", "continuous_actions", "continuous_action_output_shape", "deterministic_continuous_actions"], "action_output": "deterministic_continuous_actions"}
+        if flavour == "mlagents"
+        else {"input": "obs", "outputs": ["actions"], "action_output": "actions"}
+    )  # fmt: skip
+    actions = []
+    for h, (b, axis) in enumerate(zip(ragdoll.hinge_body, ragdoll.hinge_axis, strict=True)):
+        actions.append({
+            "index": h,
+            "joint": ragdoll.hinge_names[h],
+            "body": names[int(b)],
+            "axis": AXIS_NAMES[int(axis)],
+            "axis_in_body_frame": _list(ragdoll.axes[int(b), int(axis)]),
+            "lower": float(ragdoll.lower[h]),
+            "upper": float(ragdoll.upper[h]),
+            "kp": float(ragdoll.kp[h]),
+            "kd": float(ragdoll.kd[h]),
+            "force_limit": float(ragdoll.force_limit[h]),
+        })  # fmt: skip
+    bodies = []
+    for k, name in enumerate(names):
+        c = ragdoll.colliders[k]
+        bodies.append({
+            "name": name,
+            "parent": None if topo.parent[k] < 0 else names[int(topo.parent[k])],
+            "part": topo.part[k],
+            "pos_in_parent": _list(ragdoll.rest_pos[k]),
+            "quat_in_parent": _list(ragdoll.rest_rot[k]),
+            "mass": float(ragdoll.body_masses[k]),
+            "collider": {"kind": c.kind, "pos": _list(c.pos), "quat": _list(c.quat), "size": _list(c.size)},
+            "hinges": [ragdoll.hinge_names[h] for h in range(ragdoll.num_dof) if int(ragdoll.hinge_body[h]) == k],
+        })  # fmt: skip
+    return {
+        "format": "physanim-jax policy",
+        "version": SIDECAR_VERSION,
+        "model": onnx_file,
+        "flavour": flavour,
+        "checkpoint_step": step,
+        "io": io,
+        "conventions": {"units": "metres, kilograms, seconds, radians", "up": "+Z", "quaternion": "w, x, y, z", "frames": "see observation.layout[].frame"},
+        "timing": {"physics_dt": env.physics_dt, "substeps": env.substeps, "control_dt": env.control_dt},
+        "observation": {
+            "size": character["observation_size"],
+            "layout": character["observation_layout"],
+            "normalisation": f"inside the graph: clip((obs - mean) / std, -{ppo.observation_clip}, {ppo.observation_clip})"
+            if ppo.normalize_observations
+            else "none",
+            "character_frame": "origin at the character's centre of mass, axes rotated by its heading (yaw) only",
+        },
+        "action": {
+            "size": ragdoll.num_dof,
+            "range": [-1.0, 1.0],
+            "smoothing": {"beta": env.action_smoothing, "formula": "y = beta * action + (1 - beta) * y_previous"},
+            "motor": env.motor,
+            "residual_scale": env.residual_scale,
+            "targets": MOTOR_FORMULAS[env.motor],
+            "layout": actions,
+        },
+        "ragdoll": {
+            "bodies": bodies,
+            "total_mass": ragdoll.total_mass,
+            "joint_order": "each body's hinges rotate about swing1, then swing2, then twist (R = R_s1 R_s2 R_t), in its rest frame",
+            "mjcf": ragdoll.xml,
+        },
+        "rig": {"name": character["rig"]["name"], "joints": character["rig"]["joint_names"], "source_format": character["rig"]["source_format"]},
+    }
