@@ -46,6 +46,24 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _play(args: argparse.Namespace) -> int:
+    from physanim_jax.export.policy import load_policy
+    from physanim_jax.target.play import load_motions_for, play
+    from physanim_jax.target.write import check_output, write_result
+
+    check_output(args.out)
+    policy = load_policy(args.checkpoint, args.step)
+    motions = load_motions_for(policy, args.motion) if args.motion else None
+    result = play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration)
+    written = write_result(result, args.out)
+    frames = result.simulated.num_frames
+    fell = "never fell" if result.failed_at is None else f"fell at frame {result.failed_at} ({result.failed_at / result.simulated.fps:.2f} s)"
+    print(f"{frames} frames at {result.simulated.fps:g} fps; mean tracking error {result.tracking_error.mean():.3f} m; {fell}")
+    for p in written:
+        print(f"Wrote {p}")
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -70,6 +88,15 @@ def make_parser() -> argparse.ArgumentParser:
     ex.add_argument("--flavour", choices=("mlagents", "plain"), default="mlagents", help="mlagents: ML-Agents' inputs/outputs; plain: one input, one output")
     ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     ex.set_defaults(func=_export)
+    pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD or BVH)")
+    pa.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
+    pa.add_argument("--out", required=True, metavar="FILE", help="result.usda|.usdc|.usd (both tracks in one stage) or result.bvh")
+    pa.add_argument("--motion", action="append", default=[], metavar="CLIP", help="play this clip of the same rig (default: the checkpoint's clips)")
+    pa.add_argument("--clip", type=int, default=0, help="which clip (index, default 0)")
+    pa.add_argument("--frame", type=int, default=0, help="start at this control frame of the clip (default 0)")
+    pa.add_argument("--duration", type=float, help="seconds to simulate (default: to the clip's end)")
+    pa.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+    pa.set_defaults(func=_play)
     pl = sub.add_parser("plot", help="write a PNG of a run's training curves")
     pl.add_argument("run", help="run folder (holds metrics.jsonl)")
     pl.add_argument("--out", metavar="PNG", help="default: RUN/training_curves.png")

@@ -108,7 +108,11 @@ class DReConEnv:
     def reset(self, key: jax.Array) -> EnvState:
         """A fresh episode: a random clip and frame, the simulated ragdoll set to the reference."""
         key, sub = jax.random.split(key)
-        controller = self.controller.reset(sub)
+        return self.reset_from(self.controller.reset(sub), key)
+
+    def reset_from(self, controller: PlaybackState, key: jax.Array) -> EnvState:
+        """An episode starting from the given kinematic controller state (e.g. one clip's first
+        frame, for playback), the simulated ragdoll set to its pose; `key` seeds auto-reset."""
         qpos, qvel = self.controller.pose(controller)
         ref = reference_features(self.reference, controller)
         if self.config.motor == "absolute":

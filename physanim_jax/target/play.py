@@ -1,0 +1,106 @@
+"""Play a trained policy in one environment and map the result back onto the original rig.
+
+The fourth skeleton: the simulated ragdoll's qpos, frame by frame, becomes local joint rotations
+of the source rig (`ragdoll.mapping.qpos_to_motion`). Axes the ragdoll does not have (dropped by
+the DoF threshold) are at their rest angle, merged helper joints and pruned joints (fingers...)
+at their rest rotation, and every non-root joint at its rest offset: the written animation is
+the simulation, never a blend with the source clip.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from physanim_jax.env.drecon import DReConEnv
+from physanim_jax.export.policy import LoadedPolicy
+from physanim_jax.kinematic.clips import PlaybackState
+from physanim_jax.ragdoll.mapping import qpos_to_motion
+from physanim_jax.rig.loaders import check_same_rig, load
+from physanim_jax.rig.serialize import motion_from_dict
+from physanim_jax.rig.skeleton import Motion, Rig, motion_fk
+from physanim_jax.train.networks import make_policy
+
+
+class PlayResult(NamedTuple):
+    """simulated: the target animation rig's clip; reference: the reference ragdoll's clip (what
+    the policy tracked), both on the original rig at the control rate; tracking_error [T]: mean
+    distance (m) between their mapped joints' world positions per frame; failed_at: the first
+    frame at which the episode would have ended in a failure (head too far), or None."""
+
+    rig: Rig
+    simulated: Motion
+    reference: Motion
+    tracking_error: np.ndarray
+    failed_at: int | None
+
+
+def load_motions_for(policy: LoadedPolicy, paths: Sequence[str | os.PathLike]) -> list[Motion]:
+    """Clips of the checkpoint's rig read from `paths` (RigImportError if another rig's)."""
+    from physanim_jax.rig.serialize import rig_from_dict
+
+    rig = rig_from_dict(policy.character["rig"])
+    motions = []
+    for p in paths:
+        if rig.source_format == "deepmimic":  # a DeepMimic clip is read through its character file
+            other, clips = load(rig.source_info["character_path"], [p])
+        else:
+            other, clips = load(p, scale=rig.source_info.get("scale"))
+        check_same_rig(rig, other, str(p))
+        motions.extend(clips)
+    return motions
+
+
+def play(policy: LoadedPolicy, motions: Sequence[Motion] | None = None, clip: int = 0, start_frame: int = 0, duration: float | None = None) -> PlayResult:
+    """Run the deterministic policy from `clip`'s frame `start_frame` (of `motions`, default the
+    checkpoint's own clips) for `duration` seconds (default: to the clip's end). No auto-reset:
+    after a failure the simulation simply continues (the fall is part of the result)."""
+    from physanim_jax.train.loop import ragdoll_from_character
+
+    config = policy.config
+    ragdoll = ragdoll_from_character(policy.character, config, where=str(policy.path))
+    motions = list(motions) if motions else [motion_from_dict(m) for m in policy.character["motions"]]
+    env = DReConEnv(ragdoll, motions, config.env)
+    if not 0 <= clip < len(motions):
+        raise ValueError(f"clip {clip} does not exist: there are {len(motions)} clips")
+    frames = int(env.library.num_frames[clip])
+    if not 0 <= start_frame < frames:
+        raise ValueError(f"start frame {start_frame} is outside clip {clip}'s {frames} control frames")
+    dt = env.config.control_dt
+    steps = frames - 1 - start_frame if duration is None else int(round(duration / dt))
+    if steps < 1:
+        raise ValueError(f"nothing to play: {steps} control steps")
+    act = make_policy(policy.networks, policy.params, policy.normalizer, deterministic=True)
+    start = PlaybackState(clip=jnp.int32(clip), frame=jnp.int32(start_frame), offset=jnp.zeros(3, jnp.float32))
+
+    @jax.jit
+    def rollout(key):
+        state = env.reset_from(start, key)
+
+        def one_step(state, _):
+            nxt = env.step(state, act(state.obs, None))
+            failed = nxt.done * (1.0 - nxt.truncated)
+            ref_qpos, _ = env.controller.pose(nxt.reference)
+            return nxt, (env.physics.qpos(nxt.physics), ref_qpos, failed)
+
+        first = (env.physics.qpos(state.physics), env.controller.pose(state.reference)[0], jnp.zeros((), jnp.float32))
+        _, (sim, ref, failed) = jax.lax.scan(one_step, state, None, length=steps)
+        stack = lambda a, b: jnp.concatenate([a[None], b])  # noqa: E731
+        return stack(first[0], sim), stack(first[1], ref), stack(first[2], failed)
+
+    sim_q, ref_q, failed = jax.device_get(rollout(jax.random.key(0)))
+    fps = 1.0 / dt
+    name = motions[clip].name
+    simulated = qpos_to_motion(ragdoll, np.asarray(sim_q, np.float64), fps, name=f"{name}_simulated")
+    reference = qpos_to_motion(ragdoll, np.asarray(ref_q, np.float64), fps, name=f"{name}_reference")
+    mapped = ragdoll.joint_body >= 0
+    sim_pos, _ = motion_fk(ragdoll.rig, simulated)
+    ref_pos, _ = motion_fk(ragdoll.rig, reference)
+    error = np.linalg.norm(sim_pos[:, mapped] - ref_pos[:, mapped], axis=-1).mean(axis=-1)
+    fails = np.nonzero(np.asarray(failed) > 0)[0]
+    return PlayResult(ragdoll.rig, simulated, reference, error, int(fails[0]) if len(fails) else None)
