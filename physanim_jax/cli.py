@@ -64,6 +64,32 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
+def _render(args: argparse.Namespace) -> int:
+    from physanim_jax.target.render import choose_gl
+
+    choose_gl()
+    from physanim_jax.export.policy import load_policy
+    from physanim_jax.target.play import load_motions_for, play
+    from physanim_jax.target.render import render_frames, write_gif
+
+    if not args.out.lower().endswith(".gif"):
+        raise ValueError(f"{args.out}: the output must end in .gif")
+    policy = load_policy(args.checkpoint, args.step)
+    motions = load_motions_for(policy, args.motion) if args.motion else None
+    result = play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration)
+    print(f"Wrote {write_gif(render_frames(result, args.width, args.height), result.simulated.fps, args.out)}")
+    return 0
+
+
+def _playback_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
+    p.add_argument("--motion", action="append", default=[], metavar="CLIP", help="play this clip of the same rig (default: the checkpoint's clips)")
+    p.add_argument("--clip", type=int, default=0, help="which clip (index, default 0)")
+    p.add_argument("--frame", type=int, default=0, help="start at this control frame of the clip (default 0)")
+    p.add_argument("--duration", type=float, help="seconds to simulate (default: to the clip's end)")
+    p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -89,14 +115,15 @@ def make_parser() -> argparse.ArgumentParser:
     ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     ex.set_defaults(func=_export)
     pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD or BVH)")
-    pa.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
+    _playback_args(pa)
     pa.add_argument("--out", required=True, metavar="FILE", help="result.usda|.usdc|.usd (both tracks in one stage) or result.bvh")
-    pa.add_argument("--motion", action="append", default=[], metavar="CLIP", help="play this clip of the same rig (default: the checkpoint's clips)")
-    pa.add_argument("--clip", type=int, default=0, help="which clip (index, default 0)")
-    pa.add_argument("--frame", type=int, default=0, help="start at this control frame of the clip (default 0)")
-    pa.add_argument("--duration", type=float, help="seconds to simulate (default: to the clip's end)")
-    pa.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     pa.set_defaults(func=_play)
+    rn = sub.add_parser("render", help="a GIF of the reference and simulated ragdolls side by side (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)")
+    _playback_args(rn)
+    rn.add_argument("--out", required=True, metavar="GIF", help="result.gif")
+    rn.add_argument("--width", type=int, default=320, help="width of each panel in pixels")
+    rn.add_argument("--height", type=int, default=320, help="height in pixels")
+    rn.set_defaults(func=_render)
     pl = sub.add_parser("plot", help="write a PNG of a run's training curves")
     pl.add_argument("run", help="run folder (holds metrics.jsonl)")
     pl.add_argument("--out", metavar="PNG", help="default: RUN/training_curves.png")
@@ -117,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (RigImportError, CheckpointError, FileNotFoundError, PermissionError, IsADirectoryError, ValueError) as e:
+    except (RigImportError, CheckpointError, FileNotFoundError, PermissionError, IsADirectoryError, ValueError, RuntimeError) as e:
         print(f"physanim {args.command}: error: {e}", file=sys.stderr)
         return 2
 

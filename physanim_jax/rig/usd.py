@@ -1,4 +1,5 @@
-"""USD (UsdSkel) importer: a `Skeleton` prim and its `SkelAnimation`s -> `Rig` + `Motion`s.
+"""USD (UsdSkel) importer: a `Skeleton` prim and its `SkelAnimation`s -> `Rig` + `Motion`s;
+and `save_usd`, the writer back (one Skeleton + SkelAnimation per track, see its docstring).
 
 What it reads, in USD's own conventions:
 - Matrices are row-vector (`child_world = child_local * parent_world`, translation in the
@@ -18,12 +19,14 @@ from __future__ import annotations
 
 import math
 import os
+import tempfile
+from collections.abc import Mapping
 
 import numpy as np
-from pxr import Tf, Usd, UsdGeom, UsdSkel
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, topological_order
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, forward_kinematics, topological_order
 
 
 def quat_array_to_wxyz(vt_quat_array) -> np.ndarray:
@@ -285,3 +288,269 @@ def _locals_from_world(world: np.ndarray, parents: np.ndarray) -> tuple[np.ndarr
     tr[:, child] = quat.rotate(quat.conj(q_world[:, par]), pos[:, child] - pos[:, par])
     rot[:, child] = quat.mul(quat.conj(q_world[:, par]), q_world[:, child])
     return tr, rot
+
+
+# --- writer ------------------------------------------------------------------------------
+
+WRITE_SUFFIXES = (".usda", ".usdc", ".usd")
+
+
+def save_usd(
+    rig: Rig,
+    tracks: Mapping[str, Motion],
+    path: str | os.PathLike,
+    extra: Mapping[str, Mapping[str, np.ndarray]] | None = None,
+) -> None:
+    """Write clips of `rig` as one self-contained UsdSkel stage, one skeleton per track.
+
+    Args:
+      rig: the rig every track animates (Z-up metres, as the importers produce it).
+      tracks: track name -> Motion, e.g. {"simulated": ..., "reference": ...}; the first is
+        the primary track. Each Motion must hold full local transforms of all rig joints.
+      path: .usda (text), .usdc or .usd (binary crate). .usdz is refused (ValueError): package
+        a written .usdc with `UsdUtils.CreateNewUsdzPackage`.
+      extra: optional track name -> {attribute name -> [T] per-frame floats} (T = that
+        track's frame count), written as time-sampled custom `float` attributes
+        `physanim:<name>` on the track's SkelRoot, e.g. {"simulated": {"tracking_error": err}}
+        gives `/<Rig>_simulated.physanim:tracking_error`, one sample per frame time code.
+
+    Layout: per track, in order, a SkelRoot `/<rig.name>_<track>` (made a valid prim name)
+    holding a Skeleton `Skeleton` and a SkelAnimation named after the motion, bound through
+    `skel:animationSource`; the SkelRoot's `skel:skeleton` names the Skeleton. The primary
+    SkelRoot is the stage's defaultPrim and comes first, so `load_usd` on the file reads it.
+    The skeletons are not offset from each other: each sits where the source character does.
+
+    Conventions: a rig imported from USD (`rig.source_format == "usd"`) is written back in
+    its source's terms: the same joint tokens, the stage's metersPerUnit and upAxis, the
+    skeleton prim's local-to-world (`source_info["skeleton_world"]`) as the Skeleton's
+    `xformOp:transform`, and joint values in source units (`source_info["scale"]` metres
+    per unit) and axes, so that it overlays the original character and `load_usd` gives the
+    rig and motions back. Any other rig is written Z-up with metersPerUnit 1, joint tokens
+    from the hierarchy ("Hips/Spine/...", names made valid identifiers and unique) and an
+    identity Skeleton transform. Joint scales are 1 (a `Rig` has no scale; written once, as the
+    attribute's default value, while translations and rotations are sampled per frame); restTransforms
+    hold the rig's rest pose, bindTransforms its skeleton-space version.
+
+    Time: timeCodesPerSecond (and framesPerSecond) is the primary track's fps; frame f of a
+    track is at time code start + f * timeCodesPerSecond / fps, start being the source's
+    `start_time_code` for a USD rig and 0 otherwise.
+
+    The file is written to a temporary file beside `path` and renamed over it, so a failure
+    leaves `path` as it was and no partial file. Raises ValueError for an empty `tracks`, a
+    motion whose joint count is not the rig's, a bad suffix or `extra` entry; OSError when
+    the file cannot be written.
+    """
+    path = os.fspath(path)
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix == ".usdz":
+        raise ValueError(f"{path}: save_usd does not write .usdz packages; write .usdc and package it with UsdUtils.CreateNewUsdzPackage")
+    if suffix not in WRITE_SUFFIXES:
+        raise ValueError(f"{path}: the USD output must end in {', '.join(WRITE_SUFFIXES)}, not {suffix or 'no suffix'!r}")
+    stage = _build_stage(rig, tracks, extra or {}, path)
+    _export_atomically(stage, path)
+
+
+def _build_stage(rig: Rig, tracks: Mapping[str, Motion], extra: Mapping[str, Mapping[str, np.ndarray]], path: str) -> Usd.Stage:
+    """The whole stage in memory (every check happens here, before a file is touched)."""
+    if not tracks:
+        raise ValueError(f"{path}: no tracks to write (tracks is empty)")
+    for name, motion in tracks.items():
+        if not isinstance(motion, Motion):
+            raise TypeError(f"{path}: track {name!r} is a {type(motion).__name__}, not a Motion")
+        if motion.translations.shape[1] != rig.num_joints:
+            raise ValueError(f"{path}: track {name!r} has {motion.translations.shape[1]} joints, rig {rig.name!r} has {rig.num_joints}")
+    unknown = [k for k in extra if k not in tracks]
+    if unknown:
+        raise ValueError(f"{path}: extra names tracks that are not written: {unknown}")
+
+    conv = _write_conventions(rig)
+    primary = next(iter(tracks.values()))
+    tcps = float(primary.fps)
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if conv["up_axis"] == "Y" else UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, conv["meters_per_unit"])
+    stage.SetTimeCodesPerSecond(tcps)
+    stage.SetFramesPerSecond(tcps)
+    start = conv["start"]
+    stage.SetStartTimeCode(start)
+    stage.SetEndTimeCode(max(start + (m.num_frames - 1) * tcps / m.fps for m in tracks.values()))
+
+    rest_t, rest_q, bind = _to_skeleton_space(rig, rig.offsets[None], rig.rest_rotations[None], conv)
+    rest_m = _row_matrices(rest_t[0], rest_q[0])
+    tokens = Vt.TokenArray(conv["tokens"])
+    used: set[str] = set()
+    for i, (track, motion) in enumerate(tracks.items()):
+        root_name = _unique(_valid_name(f"{rig.name}_{track}"), used)
+        root = UsdSkel.Root.Define(stage, f"/{root_name}")
+        if i == 0:
+            stage.SetDefaultPrim(root.GetPrim())
+        skel = UsdSkel.Skeleton.Define(stage, root.GetPath().AppendChild("Skeleton"))
+        skel.CreateJointsAttr(tokens)
+        skel.CreateJointNamesAttr(Vt.TokenArray(list(rig.joint_names)))
+        skel.CreateRestTransformsAttr(Vt.Matrix4dArray.FromNumpy(rest_m))
+        skel.CreateBindTransformsAttr(Vt.Matrix4dArray.FromNumpy(bind[0]))
+        if not np.array_equal(conv["skeleton_world"], np.eye(4)):
+            UsdGeom.Xformable(skel.GetPrim()).AddTransformOp().Set(Gf.Matrix4d(conv["skeleton_world"].tolist()))
+        anim_name = _valid_name(motion.name) if motion.name else "Animation"
+        if anim_name == "Skeleton":
+            anim_name = "Skeleton_animation"
+        anim = UsdSkel.Animation.Define(stage, root.GetPath().AppendChild(anim_name))
+        anim.CreateJointsAttr(tokens)
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+        UsdSkel.BindingAPI.Apply(root.GetPrim()).CreateSkeletonRel().SetTargets([skel.GetPath()])
+
+        tr, rot, _ = _to_skeleton_space(rig, motion.translations, motion.rotations, conv)
+        times = [start + f * tcps / motion.fps for f in range(motion.num_frames)]
+        # Scales never change: one (default) value holds at every frame.
+        anim.CreateScalesAttr().Set(Vt.Vec3hArray.FromNumpy(np.ones((rig.num_joints, 3), np.float16)))
+        tr_attr, rot_attr = anim.CreateTranslationsAttr(), anim.CreateRotationsAttr()
+        tr32 = tr.astype(np.float32)
+        xyzw = rot[..., [1, 2, 3, 0]].astype(np.float32)  # numpy's view of a QuatfArray is (x, y, z, w)
+        for f, time in enumerate(times):
+            tr_attr.Set(Vt.Vec3fArray.FromNumpy(tr32[f]), time)
+            rot_attr.Set(Vt.QuatfArray.FromNumpy(xyzw[f]), time)
+
+        _write_extra(root.GetPrim(), extra.get(track, {}), times, track, path)
+    return stage
+
+
+def _write_extra(prim: Usd.Prim, values: Mapping[str, np.ndarray], times: list[float], track: str, path: str) -> None:
+    """Time-sampled custom float attributes `physanim:<name>` on `prim`, one sample per frame."""
+    written: set[str] = set()
+    for name, arr in values.items():
+        try:
+            arr = np.asarray(arr, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: extra {track!r}/{name!r} is not an array of numbers") from None
+        if arr.shape != (len(times),):
+            raise ValueError(f"{path}: extra {track!r}/{name!r} must be [T] = [{len(times)}] (one float per frame), got shape {arr.shape}")
+        attr_name = "physanim:" + _valid_name(str(name))
+        if attr_name in written:
+            raise ValueError(f"{path}: extra names {sorted(values)} collide as USD attribute {attr_name!r}")
+        written.add(attr_name)
+        attr = prim.CreateAttribute(attr_name, Sdf.ValueTypeNames.Float, custom=True)
+        for time, v in zip(times, arr):
+            attr.Set(float(v), time)
+
+
+def _write_conventions(rig: Rig) -> dict:
+    """Joint tokens, units, axes, skeleton transform and start time code to write `rig` in."""
+    info = rig.source_info or {}
+    if rig.source_format == "usd":
+        tokens = [str(t) for t in info.get("joint_tokens", ())]
+        if not _tokens_match(tokens, rig.parents):
+            tokens = _hierarchy_tokens(rig)  # a rig edited since import: its tokens no longer fit
+        up = str(info.get("up_axis", "Z")).upper()
+        meters_per_unit = float(info.get("meters_per_unit", 1.0))
+        return {
+            "tokens": tokens,
+            "up_axis": "Y" if up == "Y" else "Z",
+            "meters_per_unit": meters_per_unit,
+            "scale": float(info.get("scale", meters_per_unit)),
+            "skeleton_world": np.asarray(info.get("skeleton_world", np.eye(4)), dtype=np.float64).reshape(4, 4),
+            "start": float(info.get("start_time_code", 0.0)),
+        }
+    return {"tokens": _hierarchy_tokens(rig), "up_axis": "Z", "meters_per_unit": 1.0, "scale": 1.0, "skeleton_world": np.eye(4), "start": 0.0}
+
+
+def _tokens_match(tokens: list[str], parents: np.ndarray) -> bool:
+    """Whether USD joint `tokens` describe exactly the hierarchy `parents`."""
+    if len(tokens) != len(parents) or len(set(tokens)) != len(tokens) or not all(Sdf.Path.IsValidPathString(t) for t in tokens):
+        return False
+    return np.array_equal(np.asarray(UsdSkel.Topology(tokens).GetParentIndices()), parents)
+
+
+def _hierarchy_tokens(rig: Rig) -> list[str]:
+    """"Hips/Spine/..." joint paths from the hierarchy, names made valid and unique identifiers."""
+    used: set[str] = set()
+    leaves = [_unique(_valid_name(n), used) for n in rig.joint_names]
+    tokens: list[str] = []
+    for j, p in enumerate(rig.parents):
+        tokens.append(leaves[j] if p < 0 else f"{tokens[p]}/{leaves[j]}")
+    return tokens
+
+
+def _valid_name(name: str) -> str:
+    """A valid USD identifier (prim name, joint path element): other characters become "_",
+    and a leading digit is kept behind a "_" ("2nd.bone" -> "_2nd_bone")."""
+    return Tf.MakeValidIdentifier("_" + name if name[:1].isdigit() else name)
+
+
+def _unique(name: str, used: set[str]) -> str:
+    out, k = name, 1
+    while out in used:
+        out, k = f"{name}_{k}", k + 1
+    used.add(out)
+    return out
+
+
+def _to_skeleton_space(rig: Rig, translations: np.ndarray, rotations: np.ndarray, conv: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Z-up-metre local transforms [T, J] -> what a Skeleton under `conv` needs, inverting `load_usd`.
+
+    Returns (local translations [T, J, 3] in stage units, local rotations [T, J, 4] (w, x, y, z),
+    skeleton-space rigid matrices [T, J, 4, 4] row-vector). The importer folds the skeleton's
+    local-to-world W into the root and changes basis and unit; here the rig's world frames go
+    back to the stage's axes and unit, then into skeleton space (positions through W^-1,
+    rotations the nearest rotation of R W^-1, exact when W is a rotation, translation and
+    uniform scale), and are re-expressed parent-local.
+    """
+    basis = quat.Y_UP_TO_Z_UP if conv["up_axis"] == "Y" else quat.IDENTITY
+    inv = quat.conj(basis)
+    tr = quat.rotate(inv, translations) / conv["scale"]
+    rot = quat.mul(quat.mul(inv, rotations), basis)
+    pos, q_world = forward_kinematics(rig, rot, tr)
+    w = conv["skeleton_world"]
+    if not np.array_equal(w, np.eye(4)):
+        w_inv = np.linalg.inv(w)
+        pos = pos @ w_inv[:3, :3] + w_inv[3, :3]
+        # Row-vector world linear part R^T; in skeleton space R^T W^-1, i.e. column-vector W^-T R.
+        u, _, vt = np.linalg.svd(w_inv[:3, :3].T @ quat.to_matrix(q_world))
+        flip = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)
+        u[..., :, 2] *= flip[..., None]
+        q_world = quat.from_matrix(u @ vt)
+    local_t, local_q = pos.copy(), q_world.copy()
+    child = rig.parents >= 0
+    par = rig.parents[child]
+    local_t[:, child] = quat.rotate(quat.conj(q_world[:, par]), pos[:, child] - pos[:, par])
+    local_q[:, child] = quat.normalize(quat.mul(quat.conj(q_world[:, par]), q_world[:, child]))
+    return local_t, local_q, _row_matrices(pos, q_world)
+
+
+def _row_matrices(translations: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+    """[..., 4, 4] USD (row-vector) matrices of rigid transforms."""
+    m = np.zeros(translations.shape[:-1] + (4, 4))
+    m[..., :3, :3] = np.swapaxes(quat.to_matrix(rotations), -1, -2)
+    m[..., 3, :3] = translations
+    m[..., 3, 3] = 1.0
+    return m
+
+
+def _export_atomically(stage: Usd.Stage, path: str) -> None:
+    """Export the stage's root layer to a temporary file beside `path` (same suffix, so USD
+    picks the same format), then rename it over `path`; on any error remove it."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"{path}: folder {folder} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
+    os.close(fd)
+    try:
+        try:
+            ok = stage.GetRootLayer().Export(tmp, comment="written by physanim_jax.rig.usd.save_usd")
+        except Tf.ErrorException as e:
+            raise OSError(f"{path}: USD could not write the stage: {' '.join(str(e).split())[:300]}") from None
+        if not ok:
+            raise OSError(f"{path}: USD could not write the stage to {tmp}")
+        # mkstemp makes the file private (0600); give it the mode a plain open() would.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    # A stage already open on `path` in this process would keep showing the old content.
+    layer = Sdf.Layer.Find(path)
+    if layer:
+        layer.Reload(force=True)

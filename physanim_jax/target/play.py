@@ -20,6 +20,7 @@ import numpy as np
 from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.export.policy import LoadedPolicy
 from physanim_jax.kinematic.clips import PlaybackState
+from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_motion
 from physanim_jax.rig.loaders import check_same_rig, load
 from physanim_jax.rig.serialize import motion_from_dict
@@ -31,13 +32,18 @@ class PlayResult(NamedTuple):
     """simulated: the target animation rig's clip; reference: the reference ragdoll's clip (what
     the policy tracked), both on the original rig at the control rate; tracking_error [T]: mean
     distance (m) between their mapped joints' world positions per frame; failed_at: the first
-    frame at which the episode would have ended in a failure (head too far), or None."""
+    frame at which the episode would have ended in a failure (head too far), or None;
+    ragdoll and simulated_qpos / reference_qpos [T, nq]: the same frames as ragdoll coordinates
+    (what `render` draws)."""
 
     rig: Rig
     simulated: Motion
     reference: Motion
     tracking_error: np.ndarray
     failed_at: int | None
+    ragdoll: Ragdoll
+    simulated_qpos: np.ndarray
+    reference_qpos: np.ndarray
 
 
 def load_motions_for(policy: LoadedPolicy, paths: Sequence[str | os.PathLike]) -> list[Motion]:
@@ -103,4 +109,5 @@ def play(policy: LoadedPolicy, motions: Sequence[Motion] | None = None, clip: in
     ref_pos, _ = motion_fk(ragdoll.rig, reference)
     error = np.linalg.norm(sim_pos[:, mapped] - ref_pos[:, mapped], axis=-1).mean(axis=-1)
     fails = np.nonzero(np.asarray(failed) > 0)[0]
-    return PlayResult(ragdoll.rig, simulated, reference, error, int(fails[0]) if len(fails) else None)
+    failed_at = int(fails[0]) if len(fails) else None
+    return PlayResult(ragdoll.rig, simulated, reference, error, failed_at, ragdoll, np.asarray(sim_q, np.float64), np.asarray(ref_q, np.float64))
