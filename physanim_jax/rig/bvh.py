@@ -12,10 +12,13 @@ Conventions (from the BVH format as exporters write it):
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
+import warnings
 
 import numpy as np
 
+from physanim_jax.io import atomic_write_text
 from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, auto_scale, change_basis, forward_kinematics
 
@@ -208,3 +211,318 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, up_axis: str =
         "frame_time": frame_time,
     }
     return dataclasses.replace(rig, source_info=info), motion
+
+
+# --------------------------------------------------------------------------------------------
+# Writer
+# --------------------------------------------------------------------------------------------
+
+# The generic layout (rigs that did not come from a BVH file): Y-up, centimetres, ZXY Euler.
+_GENERIC_SCALE = 0.01
+_GENERIC_ROTATION = ["Zrotation", "Xrotation", "Yrotation"]
+_GENERIC_ROOT = ["Xposition", "Yposition", "Zposition"] + _GENERIC_ROTATION
+# A non-root joint of a generic file gets position channels only when its animated translation
+# leaves its OFFSET by more than this (metres); otherwise the BVH could not reproduce its FK.
+_TRANSLATION_TOL = 1e-6
+# The writer's self-check: a written rotation further than this (radians) from the motion's
+# means the joint's channels cannot express it (fewer than 3 rotation channels); it warns.
+_ROTATION_TOL = 1e-6
+
+
+def _to_file_frame(v: np.ndarray, up_axis: str) -> np.ndarray:
+    """Z-up vectors [..., 3] back in the file's world: the exact inverse of `quat.Y_UP_TO_Z_UP`.
+
+    The basis is +90 degrees about X, (x, y, z)_Y -> (x, -z, y)_Z, so its inverse is the signed
+    permutation (x, y, z)_Z -> (x, z, -y)_Y (what `quat.rotate(quat.conj(Y_UP_TO_Z_UP), v)`
+    computes, without its 1e-17 rounding noise).
+    """
+    v = np.asarray(v, dtype=np.float64)
+    if up_axis == "Z":
+        return v.copy()
+    return np.stack([v[..., 0], v[..., 2], -v[..., 1]], axis=-1)
+
+
+def _rotations_to_file_frame(q: np.ndarray, up_axis: str) -> np.ndarray:
+    """Local rotations [..., 4] back in the file's world: conj(B) * q * B, the inverse of
+    `change_basis`'s conjugation. Conjugating by a basis change turns the quaternion's vector
+    part like a vector, so this is exact too."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.concatenate([q[..., :1], _to_file_frame(q[..., 1:], up_axis)], axis=-1)
+
+
+def _bvh_name(name: str, j: int, taken: set[str]) -> str:
+    """A BVH-safe, unique joint name: whitespace runs become '_' (an empty name becomes jointJ)."""
+    safe = "_".join(str(name).split()) or f"joint{j}"
+    base, n = safe, 2
+    while safe in taken:
+        safe, n = f"{base}_{n}", n + 1
+    taken.add(safe)
+    return safe
+
+
+def _fmt(x: float, decimals: int | None = None) -> str:
+    """Text that reads back as the same float (rounded to `decimals` first): 6 decimals when
+    they are exact, else the shortest positional form."""
+    x = (float(x) if decimals is None else round(float(x), decimals)) + 0.0  # + 0.0: no "-0"
+    text = f"{x:.6f}"
+    return text if float(text) == x else np.format_float_positional(x, unique=True, trim="-")
+
+
+def _depth_first(parents: np.ndarray) -> list[int]:
+    """Joint indices in BVH file order: depth first, children in index order (pre-order)."""
+    children: dict[int, list[int]] = {}
+    for j, p in enumerate(parents):
+        children.setdefault(int(p), []).append(j)
+    order, stack = [], [0]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(reversed(children.get(j, [])))
+    return order
+
+
+def _rotation_order(chans: list[str], name: str) -> str:
+    """The Euler axes of a joint's rotation channels, e.g. "ZXY"; ValueError for what cannot be written."""
+    order = "".join(_ROTATION[c] for c in chans if c in _ROTATION)
+    if len(order) > 3 or any(a == b for a, b in itertools.pairwise(order)):
+        raise ValueError(f"joint {name!r}: cannot write rotation channels {order!r} (at most 3, no axis twice in a row)")
+    return order
+
+
+def _euler_candidates(q: np.ndarray, order: str) -> np.ndarray:
+    """[T, 2, 3] the two Euler triples (degrees, R = R_a R_b R_c for `order` "abc") of rotations [T, 4].
+
+    Candidate 0 is the usual one (scipy's `as_euler` with the upper-case, intrinsic sequence):
+    middle angle in [-90, 90] for Tait-Bryan orders, [0, 180] for proper Euler orders (ABA);
+    candidate 1 the other triple of the same rotation. First and last angles are in [-180, 180).
+
+    The angles are peeled off one at a time, each from what the previous ones leave: the first
+    angle turns R e_c into the plane normal to the middle axis, the middle angle is read from
+    that vector, and the last angle from the residual rotation R_b^-1 R_a^-1 R. Near gimbal lock,
+    where the first angle is ill-conditioned, the last absorbs its error, so the triple
+    rebuilds R to rounding error (scipy's extraction loses ~1e-7 rad there).
+    """
+    q = quat.normalize(np.asarray(q, dtype=np.float64))
+    e_a, e_b, e_c = (quat._AXES[x] for x in order)
+    n = np.cross(e_a, e_b)
+    proper = order[0] == order[2]
+    v = quat.rotate(q, e_c)
+    first = np.arctan2(-(v @ e_b), v @ n)
+    out = np.empty(q.shape[:-1] + (2, 3))
+    for k, alpha in enumerate((first, first + np.pi)):
+        qa = quat.from_axis_angle(e_a, alpha)
+        w = quat.rotate(quat.conj(qa), v)
+        if proper:  # R_b(beta) e_a = cos(beta) e_a - sin(beta) n
+            beta = np.arctan2(-(w @ n), w @ e_a)
+        else:  # R_b(beta) e_c = s (cos(beta) n + sin(beta) e_a), s = e_c . n = +-1
+            sgn = float(e_c @ n)
+            beta = np.arctan2(sgn * (w @ e_a), sgn * (w @ n))
+        qb = quat.from_axis_angle(e_b, beta)
+        rest = quat.mul(quat.conj(qb), quat.mul(quat.conj(qa), q))
+        gamma = 2.0 * np.arctan2(rest[..., 1:] @ e_c, rest[..., 0])
+        out[..., k, :] = np.stack([alpha, beta, gamma], axis=-1)
+    out = np.rad2deg(out)
+    out[..., 0] = np.mod(out[..., 0] + 180.0, 360.0) - 180.0
+    out[..., 2] = np.mod(out[..., 2] + 180.0, 360.0) - 180.0
+    # Candidate 0 the canonical triple.
+    mid = out[..., 1]
+    canonical = (mid >= 0.0) & (mid <= 180.0) if proper else (np.abs(mid) <= 90.0)
+    swap = ~canonical[..., 0] & canonical[..., 1]
+    out[swap] = out[swap][..., ::-1, :]
+    return out
+
+
+def _wrap_near(a: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Angles (degrees) shifted by multiples of 360 into [ref - 180, ref + 180)."""
+    return ref + np.mod(a - ref + 180.0, 360.0) - 180.0
+
+
+def _continuous_euler(rotations: np.ndarray, orders: list[str]) -> list[np.ndarray]:
+    """Euler angles in degrees [T, len(order)] per joint for `rotations` [T, J, 4], continuous in time.
+
+    3-axis joints: each frame takes whichever of the rotation's two Euler triples, shifted by
+    multiples of 360, lies closest to the previous frame's, so consecutive frames differ by at most
+    180 per channel and a swing past the middle axis's +-90 stays smooth. Joints with 1 or 2
+    rotation channels: the order is completed with the missing axes, the triple whose dropped
+    angles are nearest 0 is kept (exact when the rotation is about those axes only), then unwrapped.
+    """
+    num_frames = rotations.shape[0]
+    out: list[np.ndarray] = [np.zeros((num_frames, 0))] * len(orders)
+    full = [j for j, o in enumerate(orders) if len(o) == 3]
+    if full:
+        cands = np.stack([_euler_candidates(rotations[:, j], orders[j]) for j in full], axis=1)  # [T, J', 2, 3]
+        angles = np.empty((num_frames, len(full), 3))
+        angles[0] = cands[0, :, 0]
+        rows = np.arange(len(full))
+        for t in range(1, num_frames):
+            prev = angles[t - 1][:, None]
+            near = _wrap_near(cands[t], prev)
+            pick = np.argmin(np.abs(near - prev).sum(-1), axis=-1)
+            angles[t] = near[rows, pick]
+        for i, j in enumerate(full):
+            out[j] = angles[:, i]
+    for j, order in enumerate(orders):
+        if 0 < len(order) < 3:
+            done = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
+            cands = _euler_candidates(rotations[:, j], done)  # [T, 2, 3]
+            dropped = np.abs(_wrap_near(cands[..., len(order) :], 0.0)).sum(-1)
+            kept = cands[np.arange(num_frames), np.argmin(dropped, axis=-1), : len(order)]
+            out[j] = np.unwrap(kept, period=360.0, axis=0)
+    return out
+
+
+def _bvh_layout(rig: Rig) -> tuple[dict | None, str]:
+    """The source file's layout from `rig.source_info` (None and why, when it is missing or does
+    not fit the rig)."""
+    info = rig.source_info
+    try:
+        scale = float(info["scale"])
+        up_axis = info["up_axis"]
+        channels = [list(c) for c in info["channels"]]
+        offsets = np.asarray(info["offsets"], dtype=np.float64)
+        end_sites = {int(j): np.asarray(v, dtype=np.float64) for j, v in dict(info.get("end_sites", {})).items()}
+    except (KeyError, TypeError, ValueError) as e:
+        return None, f"source_info lacks the BVH layout ({type(e).__name__}: {e})"
+    n = rig.num_joints
+    if not (np.isfinite(scale) and scale > 0) or up_axis not in ("Y", "Z"):
+        return None, f"source_info has scale {scale!r} and up_axis {up_axis!r}"
+    if len(channels) != n or offsets.shape != (n, 3) or any(not 0 <= j < n for j in end_sites):
+        return None, f"source_info describes {len(channels)} joints, the rig has {n}"
+    for c in channels:
+        if any(x not in _POSITION and x not in _ROTATION for x in c):
+            return None, f"source_info has unknown channels {c}"
+    return {"scale": scale, "up_axis": up_axis, "channels": channels, "offsets": offsets, "end_sites": end_sites}, ""
+
+
+def save_bvh(rig: Rig, motion: Motion, path: str | os.PathLike) -> None:
+    """Write `motion` on `rig`'s hierarchy as a BVH file at `path`: the inverse of `load_bvh`.
+
+    A rig read from a BVH file (`rig.source_format == "bvh"`) is written in that file's own
+    conventions, from `rig.source_info`: the same joint names, hierarchy and order, the same raw
+    OFFSETs and End Sites, the same channels (and channel order) per joint, its up axis and unit.
+    So `load_bvh(path)` of the result gives the same rig and, within the written precision, the
+    same motion. (A joint whose offset or End Site the rig no longer matches is written from the
+    rig instead; a source_info that does not fit the rig falls back to the generic layout, with
+    a warning.)
+
+    Any other rig (USD, DeepMimic, synthetic) gets a generic file: Y-up, centimetres, the root with
+    "Xposition Yposition Zposition Zrotation Xrotation Yrotation", every other joint with
+    "Zrotation Xrotation Yrotation" (plus the three position channels first when its animated
+    translation differs from its rest offset). OFFSETs are `rig.offsets` and the rotation
+    channels are the full local rotations (`Motion.rotations`, rest rotation included): the BVH
+    rest pose has identity rotations, so a rig with non-identity `rest_rotations` reads back
+    with identity rest rotations and the same per-frame joint transforms (same `motion_fk`),
+    but a different rest pose. Joint names have whitespace replaced by '_' (and a suffix where
+    that makes two equal); joints are written depth first, children in index order, which is
+    the rig's own order whenever it already is depth first (always, for a BVH rig).
+
+    Frames: the frame time is 1 / motion.fps; rotations are Euler angles in degrees in each
+    joint's channel order (R = R_a R_b R_c for channels a, b, c), kept continuous in time
+    (consecutive frames differ by less than 180 in every channel); position channels hold the
+    root's world position, or a non-root joint's local translation, in file units. Joints whose
+    channels cannot hold their motion (a rotation on a joint with fewer than 3 rotation channels,
+    a translation on one without position channels) are written as close as they allow, with a
+    warning. Angles and positions are written with 6 decimals, OFFSETs and End Sites exactly.
+
+    The file is written atomically: on any error `path` is left as it was.
+
+    Raises:
+      ValueError: the motion's joint count differs from the rig's, or a joint's channels
+        cannot be written (more than 3 rotation channels, or the same axis twice in a row).
+      OSError: `path` cannot be written (e.g. its folder does not exist).
+    """
+    n = rig.num_joints
+    tr = np.asarray(motion.translations, dtype=np.float64)
+    rot = np.asarray(motion.rotations, dtype=np.float64)
+    if tr.ndim != 3 or tr.shape[1] != n or rot.shape[:2] != tr.shape[:2]:
+        raise ValueError(
+            f"motion {motion.name!r} has {tr.shape[1] if tr.ndim == 3 else '?'} joints per frame, "
+            f"rig {rig.name!r} has {n}: they do not belong together"
+        )
+    num_frames = tr.shape[0]
+    taken: set[str] = set()
+    names = [_bvh_name(nm, j, taken) for j, nm in enumerate(rig.joint_names)]
+
+    layout, why = (None, "") if rig.source_format != "bvh" else _bvh_layout(rig)
+    if rig.source_format == "bvh" and layout is None:
+        warnings.warn(f"{rig.name}: writing a generic BVH: {why}", stacklevel=2)
+    if layout is not None:
+        scale, up_axis, channels = layout["scale"], layout["up_axis"], layout["channels"]
+        basis = quat.Y_UP_TO_Z_UP if up_axis == "Y" else quat.IDENTITY
+        # Raw numbers where the rig still has them (tolerance: what change_basis' float noise allows).
+        derived = _to_file_frame(rig.offsets, up_axis) / scale
+        error = np.abs(quat.rotate(basis, layout["offsets"]) * scale - rig.offsets)
+        same = np.all(error <= 1e-9 * (1.0 + np.abs(rig.offsets)), axis=1)
+        offsets = np.where(same[:, None], layout["offsets"], derived)
+        offset_text = [" ".join(_fmt(x) if s else _fmt(x, 9) for x in o) for o, s in zip(offsets, same)]
+        site_text = {}
+        for j, v in rig.end_sites.items():
+            raw = layout["end_sites"].get(j)
+            if raw is not None and np.all(np.abs(quat.rotate(basis, raw) * scale - v) <= 1e-9 * (1.0 + np.abs(v))):
+                site_text[j] = " ".join(_fmt(x) for x in raw)
+            else:
+                site_text[j] = " ".join(_fmt(x, 9) for x in _to_file_frame(v, up_axis) / scale)
+    else:
+        scale, up_axis = _GENERIC_SCALE, "Y"
+        moving = np.any(np.abs(tr - rig.offsets) > _TRANSLATION_TOL, axis=(0, 2))
+        channels = [list(_GENERIC_ROOT)] + [list(_GENERIC_ROOT if moving[j] else _GENERIC_ROTATION) for j in range(1, n)]
+        offset_text = [" ".join(_fmt(x, 9) for x in o) for o in _to_file_frame(rig.offsets, up_axis) / scale]
+        site_text = {j: " ".join(_fmt(x, 9) for x in _to_file_frame(v, up_axis) / scale) for j, v in rig.end_sites.items()}
+
+    orders = [_rotation_order(c, names[j]) for j, c in enumerate(channels)]
+    tr_file = _to_file_frame(tr, up_axis) / scale
+    rot_file = quat.normalize(_rotations_to_file_frame(rot, up_axis))
+    euler = _continuous_euler(rot_file, orders)
+
+    # Self-check: what load_bvh will rebuild from these channels, against the motion.
+    lossy = []
+    for j, (chans, order) in enumerate(zip(channels, orders)):
+        back = quat.from_euler(euler[j], order) if order else np.broadcast_to(quat.IDENTITY, (num_frames, 4))
+        err = float(np.max(quat.angle(quat.mul(quat.conj(back), rot_file[:, j]))))
+        fixed = [a for c, a in _POSITION.items() if c not in chans]
+        base = layout["offsets"][j] if layout is not None else _to_file_frame(rig.offsets[j], up_axis) / scale
+        off = float(np.max(np.abs(tr_file[:, j, fixed] - base[fixed]) * scale)) if fixed else 0.0
+        if err > _ROTATION_TOL or off > _TRANSLATION_TOL:
+            lossy.append(f"{names[j]} (rotation off by {err:.3g} rad, translation by {off:.3g} m)")
+    if lossy:
+        warnings.warn(f"{rig.name}: the BVH channels cannot hold the motion of {', '.join(lossy)}", stacklevel=2)
+
+    # Frame values, columns in file (depth-first) order.
+    order_ = _depth_first(rig.parents)
+    columns = []
+    for j in order_:
+        rot_i = 0
+        for c in channels[j]:
+            if c in _POSITION:
+                columns.append(tr_file[:, j, _POSITION[c]])
+            else:
+                columns.append(euler[j][:, rot_i])
+                rot_i += 1
+    if not columns:
+        raise ValueError(f"rig {rig.name!r}: no joint has a channel, and a BVH file needs at least one")
+    values = np.stack(columns, axis=1)
+
+    # Hierarchy text.
+    children: dict[int, list[int]] = {}
+    for j, p in enumerate(rig.parents):
+        children.setdefault(int(p), []).append(j)
+    lines = ["HIERARCHY"]
+    stack: list[tuple[int, int, bool]] = [(0, 0, False)]  # (joint, depth, closing)
+    while stack:
+        j, depth, closing = stack.pop()
+        pad = "\t" * depth
+        if closing:
+            lines.append(pad + "}")
+            continue
+        lines.append(f"{pad}{'ROOT' if j == 0 else 'JOINT'} {names[j]}")
+        lines.append(pad + "{")
+        lines.append(f"{pad}\tOFFSET {offset_text[j]}")
+        lines.append(f"{pad}\tCHANNELS {len(channels[j])}" + "".join(" " + c for c in channels[j]))
+        if j in site_text:
+            lines += [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {site_text[j]}", f"{pad}\t}}"]
+        stack.append((j, depth, True))
+        stack.extend((c, depth + 1, False) for c in reversed(children.get(j, [])))
+    lines += ["MOTION", f"Frames: {num_frames}", f"Frame Time: {_fmt(1.0 / motion.fps)}"]
+    fmt = " ".join(["%.6f"] * values.shape[1])
+    lines += [fmt % tuple(row) for row in (np.round(values, 6) + 0.0).tolist()]  # + 0.0: no "-0.000000"
+    atomic_write_text(path, "\n".join(lines) + "\n")
