@@ -4,6 +4,7 @@ import os
 from pathlib import Path
 
 import jax
+import pytest
 
 import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX's backend starts)
 
@@ -14,3 +15,16 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # what an earlier checkout compiled on the same machine.
 jax.config.update("jax_hlo_source_file_canonicalization_regex", r".*/")
 
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory) -> Path:
+    """One tiny real training run (two iterations, checkpoints at both), shared by the export
+    and playback tests; treat it as read-only (copy it to damage it)."""
+    from training_runs import tiny_config
+
+    from physanim_jax.train.loop import train
+
+    run = tmp_path_factory.mktemp("trained_run")
+    train(tiny_config(iterations=2, checkpoint_every=1), run)
+    return run

@@ -1,0 +1,40 @@
+"""Tiny real training runs shared by the training, export and playback tests: the bundled CMU
+walk on the C physics backend, 16 environments x 8 steps per iteration, 32-unit networks."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+from physanim_jax.env import EnvConfig
+from physanim_jax.train.config import ExperimentConfig, PPOConfig, TrainConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY_PPO = PPOConfig(num_envs=16, unroll_length=8, num_minibatches=2, policy_hidden=(32, 32), value_hidden=(32, 32))
+
+
+def tiny_config(iterations: int = 4, checkpoint_every: int = 2, **experiment) -> TrainConfig:
+    """`iterations` PPO iterations of TINY_PPO on the bundled character, quiet, no plot."""
+    exp = ExperimentConfig(
+        total_env_steps=iterations * TINY_PPO.batch_size,
+        checkpoint_every=checkpoint_every,
+        progress=False,
+        tensorboard=False,
+        plot=False,
+        **experiment,
+    )
+    return TrainConfig(env=EnvConfig(physics="mujoco", physics_threads=2), ppo=TINY_PPO, experiment=exp)
+
+
+def subprocess_env(**extra: str) -> dict[str, str]:
+    """This process's environment plus JAX's persistent cache settings, so a child process
+    reuses what this machine already compiled."""
+    env = dict(os.environ)
+    env["JAX_COMPILATION_CACHE_DIR"] = str(jax.config.jax_compilation_cache_dir)
+    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1"
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(ROOT / "tests"), str(ROOT / "tests" / "train"), env.get("PYTHONPATH", "")])
+    env.update(extra)
+    return env
