@@ -20,7 +20,8 @@ The two trainers take turns, one iteration each (see `measure`).
   iteration is one pmapped call. Its rate is Brax's own `training/sps` from `progress_fn`,
   which Brax times around that call alone (its host-side bookkeeping between calls is out).
   Brax compiles its training step twice here (its second call compiles again, with the same
-  shapes and shardings), hence the default of 2 warm-up iterations for both trainers.
+  shapes and shardings; Brax's own "fast" test env does too), hence the default of 2 warm-up
+  iterations for both trainers.
 
 Reported: the median env-steps/s of the timed iterations, the best, every timed rate, and the
 warm-up seconds. Differences left in place, each a design choice of one trainer: Brax's
@@ -34,12 +35,15 @@ from __future__ import annotations
 
 import physanim_jax  # noqa: F401  (first: it sets an XLA:CPU flag before JAX starts its backend)
 
+# isort: split
+
 import argparse
 import functools
 import statistics
 import time
 import traceback
-from typing import Callable
+import warnings
+from collections.abc import Callable
 
 import flax.linen as nn
 import jax
@@ -53,7 +57,7 @@ from physanim_jax.rig import load
 from physanim_jax.train.config import PPOConfig
 from physanim_jax.train.ppo import make_trainer
 
-QUICK = dict(envs=16, unroll=8, minibatches=2, epochs=1, iterations=3)
+QUICK = {"envs": 16, "unroll": 8, "minibatches": 2, "epochs": 1, "iterations": 3}
 
 
 def summary(rates: list[float], warmup_s: list[float]) -> dict:
@@ -123,11 +127,11 @@ def _device_put_replicated(x, devices):
 def run_brax(env: DReConEnv, cfg: PPOConfig, calls: int, between: Callable[[], None]) -> tuple[list[float], list[float]]:
     """Brax's PPO for `calls` iterations: (its `training/sps` of each, their seconds), calling
     `between()` after each one (from progress_fn, while Brax waits)."""
-    try:
-        jax.device_put_replicated  # noqa: B018  (jax < 0.10 has it; jax 0.10 raises AttributeError)
-    except AttributeError:
-        # The one compatibility shim for Brax on jax 0.10 (see `_device_put_replicated`).
-        jax.device_put_replicated = _device_put_replicated
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # jax 0.9 warns on the look-up alone
+        if not hasattr(jax, "device_put_replicated"):  # jax 0.10: the attribute raises
+            # The one compatibility shim for Brax on jax 0.10 (see `_device_put_replicated`).
+            jax.device_put_replicated = _device_put_replicated
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
