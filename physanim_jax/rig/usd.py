@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
+from physanim_jax.io import atomic_path
 from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, forward_kinematics, topological_order
 
@@ -529,27 +529,13 @@ def _row_matrices(translations: np.ndarray, rotations: np.ndarray) -> np.ndarray
 def _export_atomically(stage: Usd.Stage, path: str) -> None:
     """Export the stage's root layer to a temporary file beside `path` (same suffix, so USD
     picks the same format), then rename it over `path`; on any error remove it."""
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise FileNotFoundError(f"{path}: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         try:
             ok = stage.GetRootLayer().Export(tmp, comment="written by physanim_jax.rig.usd.save_usd")
         except Tf.ErrorException as e:
             raise OSError(f"{path}: USD could not write the stage: {' '.join(str(e).split())[:300]}") from None
         if not ok:
             raise OSError(f"{path}: USD could not write the stage to {tmp}")
-        # mkstemp makes the file private (0600); give it the mode a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     # A stage already open on `path` in this process would keep showing the old content.
     layer = Sdf.Layer.Find(path)
     if layer:
