@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (RigImportError, CheckpointError, FileNotFoundError, PermissionError, IsADirectoryError, ValueError, RuntimeError) as e:
+    except (RigImportError, CheckpointError, OSError, ValueError, RuntimeError) as e:
         print(f"physanim {args.command}: error: {e}", file=sys.stderr)
         return 2
 

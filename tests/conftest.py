@@ -18,13 +18,17 @@ jax.config.update("jax_hlo_source_file_canonicalization_regex", r".*/")
 
 
 @pytest.fixture(scope="session")
-def trained_run(tmp_path_factory) -> Path:
+def trained_result(tmp_path_factory):
     """One tiny real training run (two iterations, checkpoints at both), shared by the export
-    and playback tests; treat it as read-only (copy it to damage it)."""
+    and playback tests, as its `TrainResult`; treat its folder as read-only (copy it to damage it)."""
     from training_runs import tiny_config
 
     from physanim_jax.train.loop import train
 
-    run = tmp_path_factory.mktemp("trained_run")
-    train(tiny_config(iterations=2, checkpoint_every=1), run)
-    return run
+    return train(tiny_config(iterations=2, checkpoint_every=1), tmp_path_factory.mktemp("trained_run"))
+
+
+@pytest.fixture(scope="session")
+def trained_run(trained_result) -> Path:
+    """The folder of `trained_result`."""
+    return trained_result.run_dir

@@ -82,10 +82,16 @@ def _from_flat(flat: dict[str, Any], like: Any) -> Any:
 class Checkpointer:
     """Save and restore a run's checkpoints under `directory` (created if missing)."""
 
-    def __init__(self, directory: str | os.PathLike, keep: int = 3):
+    def __init__(self, directory: str | os.PathLike, keep: int = 3, read_only: bool = False):
+        """read_only: only read (export, play): nothing is created or cleaned up, so a run still
+        training in the same folder keeps its in-flight save."""
         self.directory = Path(directory).absolute()
-        # cleanup_tmp_directories: a save interrupted by a crash leaves a tmp folder, never a step.
-        options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
+        if read_only:
+            options = ocp.CheckpointManagerOptions(create=False, read_only=True)
+        else:
+            # A save interrupted by a crash leaves a tmp folder, never a step; the trainer (the
+            # only writer) removes such leftovers when it starts.
+            options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
         self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=ITEMS)
 
     def latest_step(self) -> int | None:
@@ -188,7 +194,7 @@ def _saved_leaves(path: Path) -> dict[str, Any]:
     except Exception as e:
         raise CheckpointError(path, f"cannot read the state's metadata: {type(e).__name__}: {e}") from e
     if not isinstance(saved, dict):
-        raise CheckpointError(path, f"the state item is not a flat mapping ({type(saved).__name__}); not a physanim-jax checkpoint?")
+        raise CheckpointError(path, "the state's metadata is unreadable (corrupted, or not a physanim-jax checkpoint)")
     return saved
 
 

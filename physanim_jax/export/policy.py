@@ -13,7 +13,7 @@ import onnx
 from physanim_jax.checkpoints import CheckpointError, Checkpointer
 from physanim_jax.export.onnx_policy import policy_to_onnx
 from physanim_jax.export.sidecar import make_sidecar
-from physanim_jax.io import atomic_open, atomic_write_text
+from physanim_jax.io import atomic_path
 from physanim_jax.train import normalizer
 from physanim_jax.train.config import TrainConfig, from_dict
 from physanim_jax.train.networks import Networks, make_networks
@@ -37,25 +37,45 @@ def open_checkpoints(path: str | os.PathLike) -> tuple[Checkpointer, int | None]
     if not path.exists():
         raise CheckpointError(path, "does not exist")
     if (path / "checkpoints").is_dir():
-        return Checkpointer(path / "checkpoints"), None
+        return Checkpointer(path / "checkpoints", read_only=True), None
     if path.name.isdigit() and (path / "state").is_dir():
-        return Checkpointer(path.parent), int(path.name)
+        return Checkpointer(path.parent, read_only=True), int(path.name)
     if not path.is_dir() or not any(p.name.isdigit() for p in path.iterdir()):
         raise CheckpointError(path, "not a run folder, checkpoints folder or checkpoint step")
-    return Checkpointer(path), None
+    return Checkpointer(path, read_only=True), None
+
+
+def check_character(character: dict, where: str | os.PathLike) -> None:
+    """CheckpointError unless the stored character is complete and readable (rig and clips parse)."""
+    from physanim_jax.rig.serialize import motion_from_dict, rig_from_dict
+
+    for key in ("observation_size", "action_size", "observation_layout", "action_names", "rig", "motions", "ragdoll_xml"):
+        if key not in character:
+            raise CheckpointError(where, f"its character description lacks {key!r}")
+    try:
+        rig_from_dict(character["rig"])
+        motions = [motion_from_dict(m) for m in character["motions"]]
+    except Exception as e:  # any malformed field: KeyError, TypeError, ValueError...
+        raise CheckpointError(where, f"its stored rig or clips are malformed ({type(e).__name__}: {e})") from e
+    if not motions:
+        raise CheckpointError(where, "its character description has no clips")
+    layout = character["observation_layout"]
+    covered = sum(int(r.get("size", 0)) for r in layout) if isinstance(layout, list) else -1
+    if covered != character["observation_size"] or len(character["action_names"]) != character["action_size"]:
+        raise CheckpointError(where, "its observation layout or action names do not match its sizes")
 
 
 def load_policy(path: str | os.PathLike, step: int | None = None) -> LoadedPolicy:
     """The policy saved at `path` (see `open_checkpoints`), at `step` or the latest."""
     ckpt, at = open_checkpoints(path)
+    if at is not None and step is not None and step != at:
+        raise ValueError(f"{path} is the checkpoint of step {at}, but step {step} was asked for")
     step, config_dict, character = ckpt.restore_metadata(step if step is not None else at)
     try:
         config = from_dict(TrainConfig, config_dict)
     except (ValueError, TypeError) as e:
         raise CheckpointError(ckpt.directory / str(step), f"its config is not this version's: {e}") from e
-    for key in ("observation_size", "action_size", "observation_layout", "rig", "motions", "ragdoll_xml"):
-        if key not in character:
-            raise CheckpointError(ckpt.directory / str(step), f"its character description lacks {key!r}")
+    check_character(character, ckpt.directory / str(step))
     networks = make_networks(character["observation_size"], character["action_size"], config.ppo)
     like = {
         "params": jax.eval_shape(networks.init, jax.random.key(0)),
@@ -78,8 +98,13 @@ def export_policy(path: str | os.PathLike, out: str | os.PathLike, flavour: str 
     ragdoll = ragdoll_from_character(policy.character, policy.config, where=str(policy.path))
     sidecar = make_sidecar(ragdoll, policy.character, policy.config.env, policy.config.ppo, out.name, flavour, policy.step)
     side = out.with_suffix(".json")
-    with atomic_open(out, "wb") as f:
-        f.write(model.SerializeToString())
-    atomic_write_text(side, json.dumps(sidecar, indent=1) + "\n")
-    onnx.checker.check_model(str(out))
+    for target in (out, side):
+        if target.is_dir():
+            raise IsADirectoryError(f"{target}: is a folder")
+    # Both written to temporary files first; the pair is renamed into place only when both
+    # exist, so a failure never leaves a new model beside an old (or missing) sidecar.
+    with atomic_path(out) as model_tmp, atomic_path(side) as side_tmp:
+        Path(model_tmp).write_bytes(model.SerializeToString())
+        Path(side_tmp).write_text(json.dumps(sidecar, indent=1) + "\n", encoding="utf-8")
+        onnx.checker.check_model(model_tmp)
     return out, side

@@ -1,0 +1,191 @@
+"""The JSON sidecar beside an exported policy agrees with the checkpoint, the rebuilt ragdoll and
+environment, and the ONNX file it describes."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import mujoco
+import numpy as np
+import onnx
+import pytest
+
+from physanim_jax.export.onnx_policy import FLAVOURS
+
+
+@pytest.fixture(scope="module", params=FLAVOURS)
+def exported(request, run_dir, tmp_path_factory):
+    """(flavour, sidecar dict, onnx model) from `export_policy` on the run folder."""
+    from physanim_jax.export.policy import export_policy
+
+    flavour = request.param
+    onnx_path, json_path = export_policy(run_dir, tmp_path_factory.mktemp(f"sidecar-{flavour}") / "walker.onnx", flavour=flavour)
+    assert json_path == onnx_path.with_suffix(".json")
+
+    def no_constants(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    sidecar = json.loads(json_path.read_text(encoding="utf-8"), parse_constant=no_constants)
+    return flavour, sidecar, onnx.load(str(onnx_path)), onnx_path
+
+
+@pytest.fixture(scope="module")
+def ragdoll(policy):
+    from physanim_jax.train.loop import ragdoll_from_character
+
+    return ragdoll_from_character(policy.character, policy.config)
+
+
+def onnx_dims(vi) -> list:
+    return [d.dim_param if d.HasField("dim_param") else d.dim_value for d in vi.type.tensor_type.shape.dim]
+
+
+def test_header(exported, policy):
+    flavour, side, _, onnx_path = exported
+    assert side["format"] == "physanim-jax policy"
+    assert side["flavour"] == flavour
+    assert side["model"] == onnx_path.name
+    assert side["checkpoint_step"] == policy.step
+    assert isinstance(side["version"], int)
+
+
+def test_observation_layout_tiles_the_input(exported, policy, env):
+    _, side, model, _ = exported
+    n_obs = policy.character["observation_size"]
+    obs = side["observation"]
+    assert obs["size"] == n_obs == env.observation_size
+    assert onnx_dims(model.graph.input[0])[1] == n_obs
+    rows = sorted(obs["layout"], key=lambda r: r["start"])
+    assert all(r["size"] > 0 for r in rows)
+    cursor = 0
+    for r in rows:
+        assert r["start"] == cursor, f"gap or overlap at {r['name']}: starts at {r['start']}, expected {cursor}"
+        cursor += r["size"]
+    assert cursor == n_obs
+    assert len({r["name"] for r in rows}) == len(rows)
+    assert obs["layout"] == env.observation_layout == policy.character["observation_layout"]
+
+
+def test_previous_actions_slice_is_action_sized(exported, policy):
+    _, side, _, _ = exported
+    (prev,) = [r for r in side["observation"]["layout"] if r["name"] == "previous_smoothed_actions"]
+    assert prev["size"] == policy.character["action_size"]
+    assert prev["start"] + prev["size"] == side["observation"]["size"]
+
+
+def test_observation_layout_matches_the_real_observation(exported, env, env_obs):
+    """The slices mean what they say: the last slice is the previous action the env reset to,
+    and the velocity difference is kinematic minus simulated."""
+    import jax
+
+    _, side, _, _ = exported
+    by_name = {r["name"]: r for r in side["observation"]["layout"]}
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(123), 64))
+    prev = by_name["previous_smoothed_actions"]
+    np.testing.assert_array_equal(env_obs[:, prev["start"] : prev["start"] + prev["size"]], np.asarray(state.action))
+
+    def part(name):
+        r = by_name[name]
+        return env_obs[:, r["start"] : r["start"] + r["size"]]
+
+    np.testing.assert_allclose(
+        part("com_velocity_difference"), part("kinematic_com_velocity") - part("simulated_com_velocity"), atol=1e-6
+    )
+
+
+def test_action_layout(exported, policy, ragdoll, env):
+    _, side, model, _ = exported
+    n_act = policy.character["action_size"]
+    act = side["action"]
+    assert act["size"] == n_act == env.action_size
+    action_out = side["io"]["action_output"]
+    (vi,) = [o for o in model.graph.output if o.name == action_out]
+    assert onnx_dims(vi) == ["batch", n_act]
+    layout = act["layout"]
+    assert len(layout) == n_act
+    assert [a["index"] for a in layout] == list(range(n_act))
+    assert [a["joint"] for a in layout] == policy.character["action_names"] == list(ragdoll.hinge_names)
+    for a in layout:
+        assert a["lower"] < a["upper"], a["joint"]
+        assert a["kp"] > 0 and a["kd"] >= 0 and a["force_limit"] > 0, a["joint"]
+        assert a["joint"] == f"{a['body']}_{a['axis']}"
+        assert math.isclose(float(np.linalg.norm(a["axis_in_body_frame"])), 1.0, rel_tol=1e-5)
+    # The limits are the env's own (what its motor formula uses).
+    np.testing.assert_allclose([a["lower"] for a in layout], np.asarray(env.lower), rtol=1e-6)
+    np.testing.assert_allclose([a["upper"] for a in layout], np.asarray(env.upper), rtol=1e-6)
+    assert act["range"] == [-1.0, 1.0]
+    assert act["motor"] == policy.config.env.motor
+    assert act["smoothing"]["beta"] == policy.config.env.action_smoothing
+
+
+def test_action_joints_are_the_mjcf_joints(exported, ragdoll):
+    """Each action's joint exists in the sidecar's MJCF, at that action's qpos address."""
+    _, side, _, _ = exported
+    m = mujoco.MjModel.from_xml_string(side["ragdoll"]["mjcf"])
+    for h, a in enumerate(side["action"]["layout"]):
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, a["joint"])
+        assert j >= 0, a["joint"]
+        assert m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+        assert int(m.jnt_qposadr[j]) == int(ragdoll.qpos_adr[h])
+
+
+def test_timing(exported, policy):
+    _, side, _, _ = exported
+    t = side["timing"]
+    env_cfg = policy.config.env
+    assert t["physics_dt"] == env_cfg.physics_dt and t["substeps"] == env_cfg.substeps
+    assert math.isclose(t["control_dt"], t["physics_dt"] * t["substeps"], rel_tol=1e-12)
+    assert math.isclose(t["control_dt"], policy.character["control_dt"], rel_tol=1e-12)
+
+
+def test_ragdoll_bodies_and_mass(exported, ragdoll):
+    _, side, _, _ = exported
+    bodies = side["ragdoll"]["bodies"]
+    assert len(bodies) == ragdoll.num_bodies
+    assert [b["name"] for b in bodies] == list(ragdoll.body_names)
+    assert math.isclose(side["ragdoll"]["total_mass"], ragdoll.total_mass, rel_tol=1e-6)
+    assert math.isclose(sum(b["mass"] for b in bodies), ragdoll.total_mass, rel_tol=1e-6)
+    assert all(b["mass"] > 0 for b in bodies)
+    # One root; every other parent is an earlier body.
+    seen = set()
+    roots = 0
+    for b in bodies:
+        if b["parent"] is None:
+            roots += 1
+        else:
+            assert b["parent"] in seen, b["name"]
+        seen.add(b["name"])
+    assert roots == 1
+    # Every action's hinge belongs to exactly one body's hinge list.
+    hinges = [h for b in bodies for h in b["hinges"]]
+    assert sorted(hinges) == sorted(a["joint"] for a in side["action"]["layout"])
+
+
+def test_mjcf_is_the_checkpoint_ragdoll(exported, policy):
+    _, side, _, _ = exported
+    assert side["ragdoll"]["mjcf"] == policy.character["ragdoll_xml"]
+
+
+def test_io_block_names_the_onnx_file(exported):
+    flavour, side, model, _ = exported
+    io = side["io"]
+    assert [i.name for i in model.graph.input] == [io["input"]]
+    assert sorted(o.name for o in model.graph.output) == sorted(io["outputs"])
+    assert io["action_output"] in io["outputs"]
+    expected_action = {"mlagents": "deterministic_continuous_actions", "plain": "actions"}[flavour]
+    assert io["action_output"] == expected_action
+
+
+def test_normalisation_note(exported, policy):
+    _, side, _, _ = exported
+    note = side["observation"]["normalisation"]
+    ppo = policy.config.ppo
+    assert note.startswith("inside the graph") == ppo.normalize_observations
+    assert str(ppo.observation_clip) in note
+
+
+def test_rig_block(exported, policy):
+    _, side, _, _ = exported
+    assert side["rig"]["name"] == policy.character["rig"]["name"]
+    assert side["rig"]["joints"] == policy.character["rig"]["joint_names"]
