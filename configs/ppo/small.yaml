@@ -18,7 +18,7 @@ gamma: 0.99
 gae_lambda: 0.95
 # PPO's ratio clip.
 clip_epsilon: 0.2
-# Weight of the entropy bonus (ML-Agents' beta).
+# Weight of the entropy bonus, on the entropy per action dimension (ML-Agents' beta).
 entropy_cost: 0.009
 # Weight of the value loss.
 value_cost: 0.5

@@ -59,7 +59,7 @@ class PPOConfig:
     clip_epsilon: float = 0.2
     """PPO's ratio clip."""
     entropy_cost: float = 9e-3
-    """Weight of the entropy bonus (ML-Agents' beta)."""
+    """Weight of the entropy bonus, on the entropy per action dimension (ML-Agents' beta)."""
     value_cost: float = 0.5
     """Weight of the value loss."""
     max_grad_norm: float = 0.5

@@ -61,7 +61,12 @@ class Batch(NamedTuple):
 
 
 def ppo_loss(params: nets.Params, norm, batch: Batch, networks: nets.Networks, config: PPOConfig) -> tuple[jax.Array, dict]:
-    """Clipped surrogate + value_cost * value MSE - entropy_cost * entropy, and diagnostics."""
+    """Clipped surrogate + value_cost * value MSE - entropy_cost * entropy, and diagnostics.
+
+    The entropy is the policy's per action dimension (the Gaussian's entropy / N_act), ML-Agents'
+    convention, whose beta `entropy_cost` takes: summed over dimensions, the same beta would
+    weigh 42 times more for a 42-DoF ragdoll and drive the policy's std up.
+    """
     mean, log_std = networks.policy(params, norm, batch.obs)
     log_prob = nets.gaussian_log_prob(mean, log_std, batch.action)
     log_ratio = log_prob - batch.log_prob
@@ -73,7 +78,7 @@ def ppo_loss(params: nets.Params, norm, batch: Batch, networks: nets.Networks, c
     policy_loss = -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 1.0 - eps, 1.0 + eps) * adv))
     value = networks.value(params, norm, batch.obs)
     value_loss = 0.5 * jnp.mean(jnp.square(value - batch.target))
-    entropy = jnp.mean(nets.gaussian_entropy(log_std))
+    entropy = jnp.mean(nets.gaussian_entropy(log_std)) / log_std.shape[-1]
     total = policy_loss + config.value_cost * value_loss - config.entropy_cost * entropy
     metrics = {
         "loss/total": total,

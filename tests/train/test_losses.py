@@ -164,7 +164,7 @@ def test_loss_at_behaviour_policy(setup):
     assert float(m["loss/clip_fraction"]) == 0.0
     # ratio 1: the surrogate is -mean(normalised advantage), which is 0.
     assert abs(float(m["loss/policy"])) < 1e-5
-    entropy = ACT * scipy.stats.norm(scale=np.exp(CONFIG.init_log_std)).entropy()
+    entropy = scipy.stats.norm(scale=np.exp(CONFIG.init_log_std)).entropy()  # per action dimension
     assert float(m["loss/entropy"]) == pytest.approx(entropy, rel=1e-5)
     value = np.asarray(networks.value(params, norm, batch.obs))
     value_loss = 0.5 * np.mean((value - np.asarray(batch.target)) ** 2)
