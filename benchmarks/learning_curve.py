@@ -8,7 +8,7 @@ It trains with `physanim_jax.train.loop.train` (the same loop as `physanim train
 config: the paper's 2x512 networks, 256 environments x 32 steps, C physics on a CPU), writes the
 run folder (metrics, checkpoints, training_curves.png), then evaluates each policy for one
 episode per environment (at most --eval-steps control steps; 300 = 10 s) and prints episode
-length, return, tracking reward per step and the failure rate, side by side. About 12 minutes
+length, return, tracking reward per step and the failure rate, side by side. 14-17 minutes
 on 2 CPU cores at the default budget. Re-running with the same --run resumes/reuses the run.
 """
 
