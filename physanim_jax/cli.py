@@ -46,18 +46,28 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _play(args: argparse.Namespace) -> int:
+def _played(args: argparse.Namespace):
+    """`play`'s result for the checkpoint, clip and span the command line names."""
     from physanim_jax.export.policy import load_policy
     from physanim_jax.target.play import load_motions_for, play
+
+    policy = load_policy(args.checkpoint, args.step)
+    motions = load_motions_for(policy, args.motion) if args.motion else None
+    return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration)
+
+
+def _play(args: argparse.Namespace) -> int:
     from physanim_jax.target.write import check_output, write_result
 
     check_output(args.out)
-    policy = load_policy(args.checkpoint, args.step)
-    motions = load_motions_for(policy, args.motion) if args.motion else None
-    result = play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration)
+    result = _played(args)
     written = write_result(result, args.out)
     frames = result.simulated.num_frames
-    fell = "never fell" if result.failed_at is None else f"fell at frame {result.failed_at} ({result.failed_at / result.simulated.fps:.2f} s)"
+    fell = (
+        "never fell"
+        if result.failed_at is None
+        else f"fell at frame {result.failed_at} ({result.failed_at / result.simulated.fps:.2f} s)"
+    )
     print(f"{frames} frames at {result.simulated.fps:g} fps; mean tracking error {result.tracking_error.mean():.3f} m; {fell}")
     for p in written:
         print(f"Wrote {p}")
@@ -65,25 +75,26 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from physanim_jax.target.render import choose_gl
+    from physanim_jax.target.render import check_gif, choose_gl
 
     choose_gl()
-    from physanim_jax.export.policy import load_policy
-    from physanim_jax.target.play import load_motions_for, play
+    check_gif(args.out)
     from physanim_jax.target.render import render_frames, write_gif
 
-    if not args.out.lower().endswith(".gif"):
-        raise ValueError(f"{args.out}: the output must end in .gif")
-    policy = load_policy(args.checkpoint, args.step)
-    motions = load_motions_for(policy, args.motion) if args.motion else None
-    result = play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration)
+    result = _played(args)
     print(f"Wrote {write_gif(render_frames(result, args.width, args.height), result.simulated.fps, args.out)}")
     return 0
 
 
 def _playback_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
-    p.add_argument("--motion", action="append", default=[], metavar="CLIP", help="play this clip of the same rig (default: the checkpoint's clips)")
+    p.add_argument(
+        "--motion",
+        action="append",
+        default=[],
+        metavar="CLIP",
+        help="play this clip of the same rig (default: the checkpoint's clips)",
+    )
     p.add_argument("--clip", type=int, default=0, help="which clip (index, default 0)")
     p.add_argument("--frame", type=int, default=0, help="start at this control frame of the clip (default 0)")
     p.add_argument("--duration", type=float, help="seconds to simulate (default: to the clip's end)")
@@ -91,11 +102,24 @@ def _playback_args(p: argparse.ArgumentParser) -> None:
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
+    parser = argparse.ArgumentParser(
+        prog="physanim", description="Physics-based character controllers from a rigged, animated character."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     rd = sub.add_parser("ragdoll", help="generate a MuJoCo ragdoll from a rig and its clips, print its report, write its MJCF")
-    rd.add_argument("rig", nargs="?", default=str(DEFAULT_CHARACTER), help="BVH, USD (.usd/.usda/.usdc/.usdz) or DeepMimic character file (default: the bundled CMU walk)")
-    rd.add_argument("--motion", action="append", default=[], metavar="CLIP", help="extra clip of the same rig (repeatable; required for DeepMimic)")
+    rd.add_argument(
+        "rig",
+        nargs="?",
+        default=str(DEFAULT_CHARACTER),
+        help="BVH, USD (.usd/.usda/.usdc/.usdz) or DeepMimic character file (default: the bundled CMU walk)",
+    )
+    rd.add_argument(
+        "--motion",
+        action="append",
+        default=[],
+        metavar="CLIP",
+        help="extra clip of the same rig (repeatable; required for DeepMimic)",
+    )
     rd.add_argument("--out", metavar="XML", help="write the MJCF here")
     rd.add_argument("--scale", type=float, help="metres per file unit (default: from the file or the skeleton's height)")
     rd.add_argument("--threshold", type=float, help="keep an axis whose range exceeds this many degrees (default 5)")
@@ -108,17 +132,31 @@ def make_parser() -> argparse.ArgumentParser:
         help="train a controller (Hydra: `physanim train [group=option] [key=value] [-m]`; no arguments: the bundled character)",
         add_help=False,
     )
-    ex = sub.add_parser("export", help="export a checkpoint's policy to ONNX (Unity ML-Agents / Sentis, Unreal NNE) with a JSON sidecar")
+    ex = sub.add_parser(
+        "export", help="export a checkpoint's policy to ONNX (Unity ML-Agents / Sentis, Unreal NNE) with a JSON sidecar"
+    )
     ex.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
-    ex.add_argument("--out", default="policy.onnx", metavar="ONNX", help="model path (sidecar: same name, .json); default policy.onnx")
-    ex.add_argument("--flavour", choices=("mlagents", "plain"), default="mlagents", help="mlagents: ML-Agents' inputs/outputs; plain: one input, one output")
+    ex.add_argument(
+        "--out", default="policy.onnx", metavar="ONNX", help="model path (sidecar: same name, .json); default policy.onnx"
+    )
+    ex.add_argument(
+        "--flavour",
+        choices=("mlagents", "plain"),
+        default="mlagents",
+        help="mlagents: ML-Agents' inputs/outputs; plain: one input, one output",
+    )
     ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     ex.set_defaults(func=_export)
     pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD or BVH)")
     _playback_args(pa)
-    pa.add_argument("--out", required=True, metavar="FILE", help="result.usda|.usdc|.usd (both tracks in one stage) or result.bvh")
+    pa.add_argument(
+        "--out", required=True, metavar="FILE", help="result.usda|.usdc|.usd (both tracks in one stage) or result.bvh"
+    )
     pa.set_defaults(func=_play)
-    rn = sub.add_parser("render", help="a GIF of the reference and simulated ragdolls side by side (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)")
+    rn = sub.add_parser(
+        "render",
+        help="a GIF of the reference and simulated ragdolls side by side (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)",
+    )
     _playback_args(rn)
     rn.add_argument("--out", required=True, metavar="GIF", help="result.gif")
     rn.add_argument("--width", type=int, default=320, help="width of each panel in pixels")

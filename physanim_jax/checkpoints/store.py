@@ -155,11 +155,8 @@ class Checkpointer:
         device = jax.sharding.SingleDeviceSharding(jax.devices("cpu")[0])
         # Everything saved is restored (orbax's plain path), placed on the host CPU.
         full = {k: jax.ShapeDtypeStruct(tuple(m.shape), m.dtype, sharding=device) for k, m in saved.items()}
-        try:
-            out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(full)))
-        except Exception as e:
-            raise CheckpointError(path, f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}") from e
-        flat = {k: np.asarray(out.state[k]) for k in target}
+        restored = self._read_state(step, full)
+        flat = {k: np.asarray(restored[k]) for k in target}
         _check_finite(path, flat)
         return step, _from_flat(flat, like)
 
@@ -170,12 +167,19 @@ class Checkpointer:
         path = self._step_path(step)
         target = _abstract_flat(abstract_state)
         _check_compatible(path, _saved_leaves(path), target)
+        restored = self._read_state(step, target)
+        _check_finite(path, restored)
+        return step, _from_flat(restored, abstract_state), config, character
+
+    def _read_state(self, step: int, target: dict[str, jax.ShapeDtypeStruct]) -> dict[str, Any]:
+        """The step's flat state restored onto `target`; unreadable files are a CheckpointError."""
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))
-        except Exception as e:
-            raise CheckpointError(path, f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}") from e
-        _check_finite(path, out.state)
-        return step, _from_flat(out.state, abstract_state), config, character
+        except Exception as e:  # orbax raises many types for damaged files; name the step
+            raise CheckpointError(
+                self._step_path(step), f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}"
+            ) from e
+        return out.state
 
 
 def _check_finite(path: Path, flat: dict[str, Any]) -> None:

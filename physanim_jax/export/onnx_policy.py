@@ -38,7 +38,9 @@ def _dense_layers(mlp_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(np.asarray(p[n]["kernel"], np.float32), np.asarray(p[n]["bias"], np.float32)) for n in names]
 
 
-def policy_to_onnx(params: Any, normalizer: norm_lib.NormalizerState, config: PPOConfig, flavour: str = "mlagents", name: str = "policy") -> onnx.ModelProto:
+def policy_to_onnx(
+    params: Any, normalizer: norm_lib.NormalizerState, config: PPOConfig, flavour: str = "mlagents", name: str = "policy"
+) -> onnx.ModelProto:
     """The deterministic policy `clip(MLP(clip((obs - mean) / std, -c, c)), -1, 1)` as ONNX.
 
     params: `networks.Params` (or anything with `.policy.mlp` holding the flax variables);
@@ -59,11 +61,15 @@ def policy_to_onnx(params: Any, normalizer: norm_lib.NormalizerState, config: PP
     x = x_in
     if config.normalize_observations:
         mean = np.asarray(normalizer.mean, np.float32)
-        std = np.asarray(norm_lib.std(norm_lib.NormalizerState(*(np.asarray(a) for a in normalizer))), np.float32)
+        std = np.asarray(norm_lib.std(normalizer), np.float32)
         nodes += [
             helper.make_node("Sub", [x, const("obs_mean", mean)], ["obs_centred"]),
             helper.make_node("Div", ["obs_centred", const("obs_std", std)], ["obs_scaled"]),
-            helper.make_node("Clip", ["obs_scaled", const("obs_low", -config.observation_clip), const("obs_high", config.observation_clip)], ["obs_normalised"]),
+            helper.make_node(
+                "Clip",
+                ["obs_scaled", const("obs_low", -config.observation_clip), const("obs_high", config.observation_clip)],
+                ["obs_normalised"],
+            ),
         ]
         x = "obs_normalised"
     for i, (w, b) in enumerate(layers):
@@ -79,7 +85,11 @@ def policy_to_onnx(params: Any, normalizer: norm_lib.NormalizerState, config: PP
     outputs = [helper.make_tensor_value_info(action, TensorProto.FLOAT, [batch, n_act])]
     if flavour == "mlagents":
         nodes.append(helper.make_node("Identity", [action], ["continuous_actions"]))
-        for key, value in (("version_number", ML_AGENTS_API_VERSION), ("memory_size", 0.0), ("continuous_action_output_shape", float(n_act))):
+        for key, value in (
+            ("version_number", ML_AGENTS_API_VERSION),
+            ("memory_size", 0.0),
+            ("continuous_action_output_shape", float(n_act)),
+        ):
             nodes.append(helper.make_node("Identity", [const(f"{key}_value", [value])], [key]))
         outputs = [
             helper.make_tensor_value_info("version_number", TensorProto.FLOAT, [1]),
@@ -88,7 +98,9 @@ def policy_to_onnx(params: Any, normalizer: norm_lib.NormalizerState, config: PP
             helper.make_tensor_value_info("continuous_action_output_shape", TensorProto.FLOAT, [1]),
             outputs[0],
         ]
-    graph = helper.make_graph(nodes, name, [helper.make_tensor_value_info(x_in, TensorProto.FLOAT, [batch, n_obs])], outputs, initializer=inits)
+    graph = helper.make_graph(
+        nodes, name, [helper.make_tensor_value_info(x_in, TensorProto.FLOAT, [batch, n_obs])], outputs, initializer=inits
+    )
     model = helper.make_model(graph, producer_name="physanim-jax", opset_imports=[helper.make_opsetid("", OPSET)])
     model.ir_version = IR_VERSION
     onnx.checker.check_model(model, full_check=True)

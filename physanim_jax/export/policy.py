@@ -16,11 +16,15 @@ from physanim_jax.export.sidecar import make_sidecar
 from physanim_jax.io import atomic_path
 from physanim_jax.train import normalizer
 from physanim_jax.train.config import TrainConfig, from_dict
+from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.rig.skeleton import Motion
+from physanim_jax.train.loop import rebuild_character
 from physanim_jax.train.networks import Networks, make_networks
 
 
 class LoadedPolicy(NamedTuple):
-    """A checkpoint's policy: its config and character, the networks and their arrays (NumPy)."""
+    """A checkpoint's policy: its config and character (as stored, and rebuilt: the ragdoll, whose
+    `rig` is the source rig, and the clips), the networks and their arrays (NumPy)."""
 
     step: int
     config: TrainConfig
@@ -29,6 +33,8 @@ class LoadedPolicy(NamedTuple):
     params: Any
     normalizer: normalizer.NormalizerState
     path: Path
+    ragdoll: Ragdoll
+    motions: list[Motion]
 
 
 def open_checkpoints(path: str | os.PathLike) -> tuple[Checkpointer, int | None]:
@@ -46,19 +52,10 @@ def open_checkpoints(path: str | os.PathLike) -> tuple[Checkpointer, int | None]
 
 
 def check_character(character: dict, where: str | os.PathLike) -> None:
-    """CheckpointError unless the stored character is complete and readable (rig and clips parse)."""
-    from physanim_jax.rig.serialize import motion_from_dict, rig_from_dict
-
+    """CheckpointError unless the stored character has every part and consistent sizes."""
     for key in ("observation_size", "action_size", "observation_layout", "action_names", "rig", "motions", "ragdoll_xml"):
         if key not in character:
             raise CheckpointError(where, f"its character description lacks {key!r}")
-    try:
-        rig_from_dict(character["rig"])
-        motions = [motion_from_dict(m) for m in character["motions"]]
-    except Exception as e:  # any malformed field: KeyError, TypeError, ValueError...
-        raise CheckpointError(where, f"its stored rig or clips are malformed ({type(e).__name__}: {e})") from e
-    if not motions:
-        raise CheckpointError(where, "its character description has no clips")
     layout = character["observation_layout"]
     covered = sum(int(r.get("size", 0)) for r in layout) if isinstance(layout, list) else -1
     if covered != character["observation_size"] or len(character["action_names"]) != character["action_size"]:
@@ -75,28 +72,29 @@ def load_policy(path: str | os.PathLike, step: int | None = None) -> LoadedPolic
         config = from_dict(TrainConfig, config_dict)
     except (ValueError, TypeError) as e:
         raise CheckpointError(ckpt.directory / str(step), f"its config is not this version's: {e}") from e
-    check_character(character, ckpt.directory / str(step))
+    where = ckpt.directory / str(step)
+    check_character(character, where)
+    ragdoll, motions = rebuild_character(character, config, where)
     networks = make_networks(character["observation_size"], character["action_size"], config.ppo)
     like = {
         "params": jax.eval_shape(networks.init, jax.random.key(0)),
         "normalizer": jax.eval_shape(lambda: normalizer.init(character["observation_size"])),
     }
     step, arrays = ckpt.restore_subtree(like, step)
-    return LoadedPolicy(step, config, character, networks, arrays["params"], arrays["normalizer"], ckpt.directory / str(step))
+    return LoadedPolicy(step, config, character, networks, arrays["params"], arrays["normalizer"], where, ragdoll, motions)
 
 
-def export_policy(path: str | os.PathLike, out: str | os.PathLike, flavour: str = "mlagents", step: int | None = None) -> tuple[Path, Path]:
+def export_policy(
+    path: str | os.PathLike, out: str | os.PathLike, flavour: str = "mlagents", step: int | None = None
+) -> tuple[Path, Path]:
     """Write the deterministic policy as ONNX at `out` and its sidecar at `out` with `.json`;
     both atomically (an error leaves neither half-written). Returns their paths."""
-    from physanim_jax.train.loop import ragdoll_from_character
-
     policy = load_policy(path, step)
     out = Path(out)
     if out.suffix != ".onnx":
         raise ValueError(f"{out}: the output should end in .onnx")
-    model = policy_to_onnx(policy.params, policy.normalizer, policy.config.ppo, flavour, name=policy.character["rig"]["name"])
-    ragdoll = ragdoll_from_character(policy.character, policy.config, where=str(policy.path))
-    sidecar = make_sidecar(ragdoll, policy.character, policy.config.env, policy.config.ppo, out.name, flavour, policy.step)
+    model = policy_to_onnx(policy.params, policy.normalizer, policy.config.ppo, flavour, name=policy.ragdoll.rig.name)
+    sidecar = make_sidecar(policy.ragdoll, policy.character, policy.config.env, policy.config.ppo, out.name, flavour, policy.step)
     side = out.with_suffix(".json")
     for target in (out, side):
         if target.is_dir():

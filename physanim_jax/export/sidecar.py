@@ -21,7 +21,9 @@ def _list(a) -> list:
     return [float(x) for x in a]
 
 
-def make_sidecar(ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConfig, onnx_file: str, flavour: str, step: int) -> dict:
+def make_sidecar(
+    ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConfig, onnx_file: str, flavour: str, step: int
+) -> dict:
     """The sidecar as a JSON-able dict (see the module doc)."""
     topo = ragdoll.topology
     names = ragdoll.body_names
@@ -64,7 +66,12 @@ def make_sidecar(ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConf
         "flavour": flavour,
         "checkpoint_step": step,
         "io": io,
-        "conventions": {"units": "metres, kilograms, seconds, radians", "up": "+Z", "quaternion": "w, x, y, z", "frames": "see observation.layout[].frame"},
+        "conventions": {
+            "units": "metres, kilograms, seconds, radians",
+            "up": "+Z",
+            "quaternion": "w, x, y, z",
+            "frames": "see observation.layout[].frame",
+        },
         "timing": {"physics_dt": env.physics_dt, "substeps": env.substeps, "control_dt": env.control_dt},
         "observation": {
             "size": character["observation_size"],
@@ -89,5 +96,9 @@ def make_sidecar(ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConf
             "joint_order": "each body's hinges rotate about swing1, then swing2, then twist (R = R_s1 R_s2 R_t), in its rest frame",
             "mjcf": ragdoll.xml,
         },
-        "rig": {"name": character["rig"]["name"], "joints": character["rig"]["joint_names"], "source_format": character["rig"]["source_format"]},
+        "rig": {
+            "name": character["rig"]["name"],
+            "joints": character["rig"]["joint_names"],
+            "source_format": character["rig"]["source_format"],
+        },
     }

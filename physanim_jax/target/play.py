@@ -23,7 +23,6 @@ from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_motion
 from physanim_jax.rig.loaders import check_same_rig, load
-from physanim_jax.rig.serialize import motion_from_dict
 from physanim_jax.rig.skeleton import Motion, Rig, motion_fk
 from physanim_jax.train.networks import make_policy
 
@@ -48,9 +47,7 @@ class PlayResult(NamedTuple):
 
 def load_motions_for(policy: LoadedPolicy, paths: Sequence[str | os.PathLike]) -> list[Motion]:
     """Clips of the checkpoint's rig read from `paths` (RigImportError if another rig's)."""
-    from physanim_jax.rig.serialize import rig_from_dict
-
-    rig = rig_from_dict(policy.character["rig"])
+    rig = policy.ragdoll.rig
     motions = []
     for p in paths:
         if rig.source_format == "deepmimic":  # a DeepMimic clip is read through its character file
@@ -62,15 +59,19 @@ def load_motions_for(policy: LoadedPolicy, paths: Sequence[str | os.PathLike]) -
     return motions
 
 
-def play(policy: LoadedPolicy, motions: Sequence[Motion] | None = None, clip: int = 0, start_frame: int = 0, duration: float | None = None) -> PlayResult:
+def play(
+    policy: LoadedPolicy,
+    motions: Sequence[Motion] | None = None,
+    clip: int = 0,
+    start_frame: int = 0,
+    duration: float | None = None,
+) -> PlayResult:
     """Run the deterministic policy from `clip`'s frame `start_frame` (of `motions`, default the
     checkpoint's own clips) for `duration` seconds (default: to the clip's end). No auto-reset:
     after a failure the simulation simply continues (the fall is part of the result)."""
-    from physanim_jax.train.loop import ragdoll_from_character
-
     config = policy.config
-    ragdoll = ragdoll_from_character(policy.character, config, where=str(policy.path))
-    motions = list(motions) if motions else [motion_from_dict(m) for m in policy.character["motions"]]
+    ragdoll = policy.ragdoll
+    motions = list(motions) if motions else policy.motions
     env = DReConEnv(ragdoll, motions, config.env)
     if not 0 <= clip < len(motions):
         raise ValueError(f"clip {clip} does not exist: there are {len(motions)} clips")
@@ -110,4 +111,6 @@ def play(policy: LoadedPolicy, motions: Sequence[Motion] | None = None, clip: in
     error = np.linalg.norm(sim_pos[:, mapped] - ref_pos[:, mapped], axis=-1).mean(axis=-1)
     fails = np.nonzero(np.asarray(failed) > 0)[0]
     failed_at = int(fails[0]) if len(fails) else None
-    return PlayResult(ragdoll.rig, simulated, reference, error, failed_at, ragdoll, np.asarray(sim_q, np.float64), np.asarray(ref_q, np.float64))
+    return PlayResult(
+        ragdoll.rig, simulated, reference, error, failed_at, ragdoll, np.asarray(sim_q, np.float64), np.asarray(ref_q, np.float64)
+    )

@@ -64,15 +64,21 @@ def render_frames(result: PlayResult, width: int = 320, height: int = 320) -> np
     return frames
 
 
+def check_gif(out: str | os.PathLike) -> Path:
+    """`out` if it names a .gif, else ValueError (checked before anything is simulated)."""
+    out = Path(out)
+    if out.suffix.lower() != ".gif":
+        raise ValueError(f"{out}: the output must end in .gif")
+    return out
+
+
 def write_gif(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
     """An animated GIF of `frames` [T, H, W, 3] uint8 at `fps`, written atomically."""
     from PIL import Image
 
     from physanim_jax.io import atomic_open
 
-    out = Path(out)
-    if out.suffix.lower() != ".gif":
-        raise ValueError(f"{out}: the output must end in .gif")
+    out = check_gif(out)
     images = [Image.fromarray(f) for f in frames]
     with atomic_open(out, "wb") as f:
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)

@@ -39,7 +39,12 @@ def write_result(result: PlayResult, out: str | os.PathLike) -> list[Path]:
     if out.suffix.lower() in USD_SUFFIXES:
         from physanim_jax.rig.usd import save_usd
 
-        save_usd(result.rig, {"simulated": result.simulated, "reference": result.reference}, out, extra={"simulated": {"tracking_error": result.tracking_error}})
+        save_usd(
+            result.rig,
+            {"simulated": result.simulated, "reference": result.reference},
+            out,
+            extra={"simulated": {"tracking_error": result.tracking_error}},
+        )
         return [out]
     from physanim_jax.rig.bvh import save_bvh
 
@@ -48,5 +53,8 @@ def write_result(result: PlayResult, out: str | os.PathLike) -> list[Path]:
     save_bvh(result.rig, result.simulated, out)
     save_bvh(result.rig, result.reference, ref)
     dt = 1.0 / result.simulated.fps
-    atomic_write_text(csv, "frame,time_s,tracking_error_m\n" + "".join(f"{i},{i * dt:.6f},{e:.6f}\n" for i, e in enumerate(result.tracking_error)))
+    atomic_write_text(
+        csv,
+        "frame,time_s,tracking_error_m\n" + "".join(f"{i},{i * dt:.6f},{e:.6f}\n" for i, e in enumerate(result.tracking_error)),
+    )
     return [out, ref, csv]

@@ -62,21 +62,36 @@ def character_description(env: DReConEnv, rig: Rig, motions: Sequence[Motion]) -
     }
 
 
-def ragdoll_from_character(character: dict, config: TrainConfig, where: str = "checkpoint") -> Ragdoll:
-    """Rebuild a checkpoint's ragdoll from its stored rig and clips; it must match the stored
-    MJCF exactly, or the policy would drive a different body."""
+def rebuild_character(
+    character: dict, config: TrainConfig, where: str | os.PathLike = "checkpoint"
+) -> tuple[Ragdoll, list[Motion]]:
+    """A checkpoint's ragdoll and clips, parsed once from its stored character. The rebuilt
+    ragdoll must match the stored MJCF exactly, or the policy would drive a different body;
+    anything malformed is a `CheckpointError` naming `where`."""
     if character.get("version") != CHARACTER_VERSION:
-        raise CheckpointError(where, f"character description version {character.get('version')!r}, this version reads {CHARACTER_VERSION}")
-    ragdoll = build_ragdoll(rig_from_dict(character["rig"]), [motion_from_dict(m) for m in character["motions"]], config.ragdoll)
+        raise CheckpointError(
+            where, f"character description version {character.get('version')!r}, this version reads {CHARACTER_VERSION}"
+        )
+    try:
+        rig = rig_from_dict(character["rig"])
+        motions = [motion_from_dict(m) for m in character["motions"]]
+    except Exception as e:  # any malformed field: KeyError, TypeError, ValueError...
+        raise CheckpointError(where, f"its stored rig or clips are malformed ({type(e).__name__}: {e})") from e
+    if not motions:
+        raise CheckpointError(where, "its character description has no clips")
+    ragdoll = build_ragdoll(rig, motions, config.ragdoll)
     if ragdoll.xml != character["ragdoll_xml"]:
-        raise CheckpointError(where, "the ragdoll rebuilt from the stored rig differs from the stored one (another physanim-jax version?)")
-    return ragdoll
+        raise CheckpointError(
+            where, "the ragdoll rebuilt from the stored rig differs from the stored one (another physanim-jax version?)"
+        )
+    return ragdoll, motions
 
 
-def env_from_character(character: dict, config: TrainConfig, where: str = "checkpoint") -> tuple[DReConEnv, Rig, list[Motion]]:
-    """A checkpoint's environment, rebuilt from its stored character (see `ragdoll_from_character`)."""
-    ragdoll = ragdoll_from_character(character, config, where)
-    motions = [motion_from_dict(m) for m in character["motions"]]
+def env_from_character(
+    character: dict, config: TrainConfig, where: str | os.PathLike = "checkpoint"
+) -> tuple[DReConEnv, Rig, list[Motion]]:
+    """A checkpoint's environment, rebuilt from its stored character (see `rebuild_character`)."""
+    ragdoll, motions = rebuild_character(character, config, where)
     return DReConEnv(ragdoll, motions, config.env), ragdoll.rig, motions
 
 
@@ -153,8 +168,8 @@ def train(
     metrics: dict = {}
     try:
         with (
-            MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard) as log,
-            Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress) as progress,
+            MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead) as log,
+            Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress and lead) as progress,
         ):
             for it in range(start, num_iterations):
                 t0 = time.perf_counter()

@@ -96,7 +96,6 @@ class MetricsLogger:
         self._t0 = time.monotonic()
         self._columns: list[str] = []  # metric names in the CSV header, sorted
         self._writer = None
-        self._closed = False
 
         kept: list[tuple[str, dict]] = []
         if self.start_step > 0 and self._jsonl_path.is_file():

@@ -32,9 +32,9 @@ def exported(request, run_dir, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ragdoll(policy):
-    from physanim_jax.train.loop import ragdoll_from_character
+    from physanim_jax.train.loop import rebuild_character
 
-    return ragdoll_from_character(policy.character, policy.config)
+    return rebuild_character(policy.character, policy.config)[0]
 
 
 def onnx_dims(vi) -> list:
