@@ -332,11 +332,6 @@ def _euler_candidates(q: np.ndarray, order: str) -> np.ndarray:
     return out
 
 
-def _wrap_near(a: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Angles (degrees) shifted by multiples of 360 into [ref - 180, ref + 180)."""
-    return ref + np.mod(a - ref + 180.0, 360.0) - 180.0
-
-
 def _continuous_euler(rotations: np.ndarray, orders: list[str]) -> list[np.ndarray]:
     """Euler angles in degrees [T, len(order)] per joint for `rotations` [T, J, 4], continuous in time.
 
@@ -356,7 +351,7 @@ def _continuous_euler(rotations: np.ndarray, orders: list[str]) -> list[np.ndarr
         rows = np.arange(len(full))
         for t in range(1, num_frames):
             prev = angles[t - 1][:, None]
-            near = _wrap_near(cands[t], prev)
+            near = quat.wrap_angle(cands[t], prev, period=360.0)
             pick = np.argmin(np.abs(near - prev).sum(-1), axis=-1)
             angles[t] = near[rows, pick]
         for i, j in enumerate(full):
@@ -365,7 +360,7 @@ def _continuous_euler(rotations: np.ndarray, orders: list[str]) -> list[np.ndarr
         if 0 < len(order) < 3:
             done = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
             cands = _euler_candidates(rotations[:, j], done)  # [T, 2, 3]
-            dropped = np.abs(_wrap_near(cands[..., len(order) :], 0.0)).sum(-1)
+            dropped = np.abs(quat.wrap_angle(cands[..., len(order) :], 0.0, period=360.0)).sum(-1)
             kept = cands[np.arange(num_frames), np.argmin(dropped, axis=-1), : len(order)]
             out[j] = np.unwrap(kept, period=360.0, axis=0)
     return out

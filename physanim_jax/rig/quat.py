@@ -114,9 +114,11 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     return normalize(q)
 
 
-def wrap_angle(a: np.ndarray, centre: np.ndarray | float = 0.0) -> np.ndarray:
-    """Angles (radians) shifted by multiples of 2 pi into [centre - pi, centre + pi)."""
-    return centre + np.mod(np.asarray(a) - centre + np.pi, 2.0 * np.pi) - np.pi
+def wrap_angle(a: np.ndarray, centre: np.ndarray | float = 0.0, period: float = 2.0 * np.pi) -> np.ndarray:
+    """Angles shifted by multiples of `period` (2 pi: radians; 360 for degrees) into
+    [centre - period / 2, centre + period / 2)."""
+    half = 0.5 * period
+    return centre + np.mod(np.asarray(a) - centre + half, period) - half
 
 
 def angle(q: np.ndarray) -> np.ndarray:
