@@ -14,8 +14,8 @@ hydra:
   job:
     config:
       override_dirname:
-        # Display-only settings do not make a new run folder.
-        exclude_keys: [experiment.progress, experiment.tensorboard, experiment.plot, experiment.resume, env.physics_threads]
+        # Display-only settings (and the time budget, so a larger one resumes) do not make a new run folder.
+        exclude_keys: [experiment.progress, experiment.tensorboard, experiment.plot, experiment.resume, experiment.time_budget_minutes, env.physics_threads]
   run:
     # The same command resumes the same run (set experiment.resume=false to refuse).
     dir: runs/${experiment.name}/${hydra:job.override_dirname}

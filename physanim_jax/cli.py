@@ -10,6 +10,8 @@ from physanim_jax.assets import DEFAULT_CHARACTER
 
 
 def _ragdoll(args: argparse.Namespace) -> int:
+    from physanim_jax.env.config import EnvConfig
+    from physanim_jax.env.observations import OBSERVATIONS
     from physanim_jax.io import atomic_write_text
     from physanim_jax.ragdoll import RagdollConfig, build_ragdoll
     from physanim_jax.ragdoll.report import format_report
@@ -24,7 +26,10 @@ def _ragdoll(args: argparse.Namespace) -> int:
     }
     config = dataclasses.replace(RagdollConfig(), **{k: v for k, v in overrides.items() if v is not None})
     ragdoll = build_ragdoll(rig, motions, config)
-    print(format_report(ragdoll, motions))
+    env_config = EnvConfig()
+    observed = [ragdoll.body_names[b] for b in ragdoll.observed_bodies]
+    layout = OBSERVATIONS[env_config.observation].layout(observed, ragdoll.num_dof)
+    print(format_report(ragdoll, motions, (env_config.observation, sum(row["size"] for row in layout))))
     if args.out:
         atomic_write_text(args.out, ragdoll.xml)
         print(f"\nWrote {args.out}")
@@ -83,6 +88,31 @@ def _render(args: argparse.Namespace) -> int:
 
     result = _played(args)
     print(f"Wrote {write_gif(render_frames(result, args.width, args.height), result.simulated.fps, args.out)}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from physanim_jax.env.drecon import DReConEnv
+    from physanim_jax.export.policy import load_policy
+    from physanim_jax.io import atomic_write_text
+    from physanim_jax.target.play import load_motions_for
+    from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, policy_actor, zero_actor
+
+    config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=args.push)
+    policy = load_policy(args.checkpoint, args.step)
+    motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
+    env = DReConEnv(policy.ragdoll, motions, policy.config.env)
+    evaluate = make_tracking_evaluator(env, config)
+    if args.policy == "zero":
+        clips = evaluate(zero_actor(env.action_size), None, seed=args.seed)
+    else:
+        clips = evaluate(policy_actor(policy.networks), (policy.params, policy.normalizer), seed=args.seed)
+    print(format_table(clips))
+    result = {"run": str(policy.path.parent.parent), "step": policy.step, "policy": args.policy, "config": dataclasses.asdict(config), "clips": clips}
+    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
+    print(f"Wrote {args.out}")
     return 0
 
 
@@ -162,6 +192,19 @@ def make_parser() -> argparse.ArgumentParser:
     rn.add_argument("--width", type=int, default=320, help="width of each panel in pixels")
     rn.add_argument("--height", type=int, default=320, help="height in pixels")
     rn.set_defaults(func=_render)
+    ev = sub.add_parser(
+        "evaluate", help="how well a trained policy tracks its clips: survival and tracking errors from evenly spaced starts"
+    )
+    ev.add_argument("checkpoint", help="run folder, its checkpoints/ folder, or one checkpoint step folder")
+    ev.add_argument("--motion", action="append", default=[], metavar="CLIP", help="evaluate on this clip of the same rig (repeatable; default: the checkpoint's clips)")
+    ev.add_argument("--starts", type=int, default=16, help="start frames per clip, evenly spaced from its first (default 16)")
+    ev.add_argument("--horizon", type=float, default=10.0, metavar="SECONDS", help="episode length; a clip ending sooner is a success (default 10)")
+    ev.add_argument("--push", type=float, default=0.0, metavar="NEWTONS", help="also play each start with horizontal torso pushes of this force, 0.2 s every 2 s")
+    ev.add_argument("--policy", choices=("trained", "zero"), default="trained", help="the checkpoint's deterministic policy, or zero actions (the baseline)")
+    ev.add_argument("--seed", type=int, default=0, help="seeds the push directions")
+    ev.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+    ev.add_argument("--out", default="evaluation.json", metavar="JSON", help="write the figures here (default evaluation.json)")
+    ev.set_defaults(func=_evaluate)
     pl = sub.add_parser("plot", help="write a PNG of a run's training curves")
     pl.add_argument("run", help="run folder (holds metrics.jsonl)")
     pl.add_argument("--out", metavar="PNG", help="default: RUN/training_curves.png")

@@ -15,6 +15,7 @@ def test_ragdoll_default_character_report_and_mjcf(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "| This ragdoll" in text and "Llobera et al. 2021" in text
     assert "N_obs = N_dof + N_observed_bodies * 6 * 2 + N_stats = 42 + 6 * 12 + 15 = 129" in text
+    assert "N_obs of the 'drecon_pose' observation (the environment's default): 267" in text  # 4 * 42 + 27 + 72
     assert "LeftKnee" in text and "swing1 [" in text
     model = mujoco.MjModel.from_xml_path(str(out))
     assert model.nu == 42 and model.nbody == 20  # world + 19 bodies

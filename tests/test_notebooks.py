@@ -18,3 +18,7 @@ def test_train_export_play_notebook_runs(capsys):
     assert "max |onnx - jax| =" in out
     assert float(out.split("max |onnx - jax| =")[1].split()[0]) < 1e-5
     assert namespace["result"].simulated.num_frames == 31
+    assert "eval/survival" in out  # the checkpoint evaluation, logged with the training metrics
+    for clips in namespace["tracking"].values():
+        (row,) = clips.values()
+        assert row["starts"] == 4 and 0.0 <= row["survival"] <= 1.0 and row["position_error_cm"]["mean"] >= 0.0

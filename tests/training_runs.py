@@ -24,6 +24,7 @@ def tiny_config(iterations: int = 4, checkpoint_every: int = 2, **experiment) ->
         progress=False,
         tensorboard=False,
         plot=False,
+        eval_horizon_seconds=experiment.pop("eval_horizon_seconds", 0.5),
         **experiment,
     )
     return TrainConfig(env=EnvConfig(physics="mujoco", physics_threads=2), ppo=TINY_PPO, experiment=exp)

@@ -1,7 +1,4 @@
 # The bundled CMU 131_01 walk (path null). Another character: rig.path=FILE [rig.motions=[CLIP,...]].
-# BVH, USD or DeepMimic character file; None: the bundled CMU walk.
+# Every key of a group file overrides its dataclass's default (physanim_jax/train/config.py:
+# RigSource); a file holds only what its preset changes, the dataclass documents every field.
 path: null
-# Extra clips of the same rig (required for a DeepMimic character).
-motions: []
-# Metres per file unit; None reads it from the file or guesses it from the height.
-scale: null

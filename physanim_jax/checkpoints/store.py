@@ -5,6 +5,8 @@
 - "config": the full `TrainConfig` as JSON.
 - "character": what rebuilds the environment with no other file: the rig and its clips (exact
   JSON), the ragdoll's MJCF, observation layout and sizes.
+- "progress": the run's bookkeeping as JSON: wall-clock seconds trained so far (what a time
+  budget counts on resume) and the latest evaluation's figures.
 
 orbax writes each step into a temporary folder and renames it when complete, so a crash never
 leaves a half-written checkpoint that looks finished; older steps beyond `keep` are deleted only
@@ -21,7 +23,7 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-ITEMS = ("state", "config", "character")
+ITEMS = ("state", "config", "character", "progress")
 
 
 class CheckpointError(Exception):
@@ -101,13 +103,14 @@ class Checkpointer:
     def all_steps(self) -> list[int]:
         return sorted(self._manager.all_steps())
 
-    def save(self, step: int, state: Any, config: dict, character: dict) -> None:
+    def save(self, step: int, state: Any, config: dict, character: dict, progress: dict | None = None) -> None:
         """Start saving `step` (asynchronously: the arrays are copied off the devices before
         this returns, so the caller may donate or overwrite them); `wait()` to finish."""
         args = ocp.args.Composite(
             state=ocp.args.StandardSave(_to_flat(state)),
             config=ocp.args.JsonSave(config),
             character=ocp.args.JsonSave(character),
+            progress=ocp.args.JsonSave(progress or {}),
         )
         self._manager.save(step, args=args, force=True)
 
@@ -141,6 +144,19 @@ class Checkpointer:
         if not isinstance(out.config, dict) or not isinstance(out.character, dict):
             raise CheckpointError(self._step_path(step), "config or character item is missing or not a JSON object")
         return step, out.config, out.character
+
+    def restore_progress(self, step: int | None = None) -> dict:
+        """The step's "progress" item ({} for a checkpoint written before it existed)."""
+        step = self._resolve(step)
+        if not (self._step_path(step) / "progress").exists():
+            return {}
+        try:
+            out = self._manager.restore(step, args=ocp.args.Composite(progress=ocp.args.JsonRestore()))
+        except Exception as e:  # orbax raises many types for unreadable files; name the step
+            raise CheckpointError(self._step_path(step), f"cannot read progress: {type(e).__name__}: {e}") from e
+        if not isinstance(out.progress, dict):
+            raise CheckpointError(self._step_path(step), "its progress item is not a JSON object")
+        return out.progress
 
     def restore_subtree(self, like: dict, step: int | None = None) -> tuple[int, Any]:
         """(step, arrays) for part of the state without rebuilding the rest (export needs only

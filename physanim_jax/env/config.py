@@ -37,8 +37,21 @@ class EnvConfig:
     "mjx"."""
     physics_threads: int = 0
     """Worker threads of the "mujoco" backend; 0 uses every core."""
-    motor: str = "absolute"
-    """"absolute": PD target = midpoint + y * half range; "residual": target = reference + y * residual_scale."""
+    ground_reference: bool = True
+    """Move each clip's root up or down so its stance soles touch the floor
+    (`kinematic.clips.ground_offset`); off: the clip's heights as imported."""
+    observation: str = "drecon_pose"
+    """Observation (see `physanim_jax.env.observations.OBSERVATIONS`): "drecon" (the paper's) or
+    "drecon_pose" (DReCon's plus the simulated pose, its difference to the reference, and where
+    the reference is: without that the policy cannot see its drift, which ends the episode)."""
+    motor: str = "residual"
+    """"absolute": PD target = midpoint + y * half range (the paper's); "residual": target =
+    reference + y * residual_scale (DReCon's feedback: zero action already tracks the pose, the
+    policy learns the corrections; measured here, zero action scores 1.94 reward/step against
+    1.20, and residual at 0.65M steps matched absolute at 4M)."""
+    velocity_feedforward: bool = False
+    """Servo damping relative to the reference's joint velocities, kd (qdot_ref - qdot), instead of
+    MuJoCo's plain -kd qdot (which drags every motion the reference makes)."""
     action_smoothing: float = 0.2
     """beta in y_t = beta * a_t + (1 - beta) * y_{t-1}."""
     residual_scale: float = 0.5
@@ -49,8 +62,10 @@ class EnvConfig:
     """Reward constants."""
     termination: str = "drecon"
     """Termination function (see `physanim_jax.env.termination.TERMINATIONS`)."""
-    max_head_distance: float = 1.0
-    """End the episode when the simulated head is farther than this (m) from the reference's."""
+    max_head_distance: float = 0.3
+    """End the episode when the simulated head is farther than this (m) from the reference's.
+    DReCon's 1 m spends about 30% of the samples falling; 0.3 m cut the position error from
+    17-18 to 12-14 cm at equal steps on the DeepMimic walk and learned as fast as 0.5 m."""
     episode_steps: int = 1000
     """Time limit in control steps (a truncation, not a failure)."""
     observed_bodies: tuple[str, ...] = ()

@@ -24,7 +24,7 @@ from flax import struct
 from physanim_jax.env import motors
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.features import Features, features, make_body_tables, make_reference_table, reference_features
-from physanim_jax.env.observations import OBSERVATIONS, observation_layout
+from physanim_jax.env.observations import OBSERVATIONS
 from physanim_jax.env.physics import make_physics, with_timestep
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
@@ -60,6 +60,12 @@ class EnvState(struct.PyTreeNode):
     metrics: dict
 
 
+def push_body(ragdoll: Ragdoll) -> int:
+    """The body pushes act on: the heaviest torso body (root or spine)."""
+    torso = [b for b, p in enumerate(ragdoll.topology.part) if p in ("root", "spine")]
+    return max(torso, key=lambda b: ragdoll.body_masses[b])
+
+
 class DReConEnv:
     """A DReCon tracking task for one ragdoll and its clips (host setup in `__init__`, once)."""
 
@@ -73,20 +79,28 @@ class DReConEnv:
         self.ragdoll = ragdoll
         self.config = config
         self.model = with_timestep(ragdoll.model, config.physics_dt)
-        self.library = make_clip_library(ragdoll, motions, config.control_dt)
+        self.library = make_clip_library(ragdoll, motions, config.control_dt, ground=config.ground_reference)
+        self.clip_names = tuple(m.name for m in motions)
         self.controller = controller(self.library)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
         self.reference = make_reference_table(self.model, self.tables, self.library)
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
+        self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
+        self.dof_adr = jnp.asarray(ragdoll.dof_adr, jnp.int32)
+        self.feedforward_gain = jnp.asarray(ragdoll.kd / ragdoll.kp, jnp.float32)
         self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
         self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
         self._motor = motors.MOTORS[config.motor]
-        self._observe = OBSERVATIONS["drecon"]
+        for name, registry in (("observation", OBSERVATIONS), ("reward", REWARDS), ("termination", TERMINATIONS)):
+            if getattr(config, name) not in registry:
+                raise ValueError(f"env.{name} {getattr(config, name)!r} is unknown; available: {sorted(registry)}")
+        observation = OBSERVATIONS[config.observation]
+        self._observe = observation.observe
         self._reward = REWARDS[config.reward]
         self._terminate = TERMINATIONS[config.termination]
         observed = [ragdoll.body_names[int(b)] for b in self.tables.observed]
-        self.observation_layout = observation_layout(observed, self.action_size)
+        self.observation_layout = observation.layout(observed, self.action_size)
 
     @property
     def action_size(self) -> int:
@@ -135,14 +149,22 @@ class DReConEnv:
             metrics=metrics,
         )
 
-    def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        """One control step: the reference moves on, the motors track it, physics runs, then score."""
+    def step(self, state: EnvState, action: jax.Array, push: jax.Array | None = None) -> EnvState:
+        """One control step: the reference moves on, the motors track it, physics runs, then score.
+
+        push: an optional horizontal force [3] (N, world frame) on the torso's centre of mass
+        for this step (perturbation tests)."""
         cfg = self.config
         controller = self.controller.step(state.reference)
-        ref_qpos, _ = self.controller.pose(controller)
+        ref_qpos, ref_qvel = self.controller.pose(controller)
         y = motors.smooth(state.action, action, cfg.action_smoothing)
         ctrl = self._motor(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
-        physics, kin = self.physics.step(state.physics, ctrl)
+        if cfg.velocity_feedforward:
+            # MuJoCo's servo is kp (ctrl - q) - kd qdot: shifting ctrl by (kd / kp) qdot_ref makes
+            # it kp (target - q) + kd (qdot_ref - qdot), damping relative to the reference's motion.
+            ctrl = ctrl + self.feedforward_gain * ref_qvel[self.dof_adr]
+        xfrc = None if push is None else jnp.zeros((self.model.nbody, 6), jnp.float32).at[self.push_body, :3].set(push)
+        physics, kin = self.physics.step(state.physics, ctrl, xfrc)
         # Non-finite before or after: the C engine resets a diverged simulation itself, so a NaN
         # handed to it would otherwise come back as a plausible (wrong) state.
         finite = jnp.all(jnp.isfinite(kin.qpos)) & jnp.all(jnp.isfinite(kin.qvel))

@@ -27,7 +27,8 @@ class BodyTables(struct.PyTreeNode):
 
     body_ids [K] and parent_ids [K] MuJoCo body ids; mass [K] kg; points [K, 6, 3] the six
     extreme points of each collider (along its three axes) in the body frame; root_rest [3, 3]
-    the root's rest rotation (heading 0); observed [N_o] and head (scalar) body indices.
+    the root's rest rotation (heading 0); observed [N_o] and head (scalar) body indices;
+    qpos_adr, dof_adr [H] each hinge's address in qpos and qvel.
     """
 
     body_ids: jax.Array
@@ -37,6 +38,8 @@ class BodyTables(struct.PyTreeNode):
     root_rest: jax.Array
     observed: jax.Array
     head: jax.Array
+    qpos_adr: jax.Array
+    dof_adr: jax.Array
 
 
 class Features(NamedTuple):
@@ -44,7 +47,8 @@ class Features(NamedTuple):
 
     points, point_vel [K, 6, 3]; body_pos, body_vel [K, 3] (body origins); local_rot [K, 3, 3]
     each body's rotation in its parent's frame (the root's: in the world); com, com_vel [3];
-    heading: the root's yaw relative to its rest pose.
+    heading: the root's yaw relative to its rest pose; root_ang_vel [3] the root's angular
+    velocity; hinge_pos, hinge_vel [H] the hinge angles (rad) and their rates.
     """
 
     points: jax.Array
@@ -55,6 +59,9 @@ class Features(NamedTuple):
     com: jax.Array
     com_vel: jax.Array
     heading: jax.Array
+    root_ang_vel: jax.Array
+    hinge_pos: jax.Array
+    hinge_vel: jax.Array
 
 
 def collider_points(c: Collider) -> np.ndarray:
@@ -91,6 +98,8 @@ def make_body_tables(ragdoll: Ragdoll, observed_names: tuple[str, ...] = ()) -> 
         root_rest=jnp.asarray(quat.to_matrix(model.qpos0[3:7]), jnp.float32),
         observed=jnp.asarray(observed, jnp.int32),
         head=jnp.asarray(heads[0], jnp.int32),
+        qpos_adr=jnp.asarray(ragdoll.qpos_adr, jnp.int32),
+        dof_adr=jnp.asarray(ragdoll.dof_adr, jnp.int32),
     )
 
 
@@ -110,7 +119,8 @@ def features(tables: BodyTables, kin: Kinematics) -> Features:
     local_rot = jnp.swapaxes(kin.xmat[tables.parent_ids], -1, -2) @ xmat
     rel = xmat[0] @ tables.root_rest.T
     heading = jnp.arctan2(rel[1, 0], rel[0, 0])
-    return Features(points, point_vel, xpos, body_vel, local_rot, com, com_vel, heading)
+    hinges = (kin.qpos[tables.qpos_adr], kin.qvel[tables.dof_adr])
+    return Features(points, point_vel, xpos, body_vel, local_rot, com, com_vel, heading, ang[0], *hinges)
 
 
 def yaw_matrix(yaw: jax.Array) -> jax.Array:
@@ -133,6 +143,9 @@ def offset_features(f: Features, offset: jax.Array) -> Features:
         com=rot @ f.com + shift,
         com_vel=rot @ f.com_vel,
         heading=f.heading + offset[2],
+        root_ang_vel=rot @ f.root_ang_vel,
+        hinge_pos=f.hinge_pos,
+        hinge_vel=f.hinge_vel,
     )
 
 

@@ -2,8 +2,11 @@
 
 A backend is a `Physics` of pure functions over its own per-environment state pytree:
   init(qpos [nq], qvel [nv]) -> state         the ragdoll in that pose (contacts start fresh)
-  step(state, ctrl [nu]) -> (state, Kinematics)   `substeps` physics steps with fixed controls,
-                                                  and the kinematics at the new state
+  step(state, ctrl [nu], xfrc=None) -> (state, Kinematics)   `substeps` physics steps with fixed
+                                                  controls and external body wrenches xfrc
+                                                  [nbody, 6] (MuJoCo's xfrc_applied: force, then
+                                                  torque, world frame; None: none), and the
+                                                  kinematics at the new state
   kinematics(state) -> Kinematics             kinematics at the state's qpos/qvel
   qpos(state), qvel(state)
 Batching is the caller's `jax.vmap`; both backends compose with `jax.jit` and `jax.vmap`.
@@ -52,7 +55,7 @@ class Physics(NamedTuple):
     """A physics backend (see the module doc)."""
 
     init: Callable[[jax.Array, jax.Array], Any]
-    step: Callable[[Any, jax.Array], tuple[Any, Kinematics]]
+    step: Callable[..., tuple[Any, Kinematics]]
     kinematics: Callable[[Any], Kinematics]
     qpos: Callable[[Any], jax.Array]
     qvel: Callable[[Any], jax.Array]
@@ -89,8 +92,9 @@ def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
     def init(qpos, qvel):
         return template.replace(qpos=jnp.asarray(qpos, template.qpos.dtype), qvel=jnp.asarray(qvel, template.qvel.dtype))
 
-    def step(data, ctrl):
-        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data.replace(ctrl=ctrl))
+    def step(data, ctrl, xfrc=None):
+        xfrc = jnp.zeros_like(template.xfrc_applied) if xfrc is None else jnp.asarray(xfrc, template.xfrc_applied.dtype)
+        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data.replace(ctrl=ctrl, xfrc_applied=xfrc))
         return data, mjx_kinematics(mx, data)
 
     return Physics(init=init, step=step, kinematics=lambda d: mjx_kinematics(mx, d), qpos=lambda d: d.qpos, qvel=lambda d: d.qvel)
@@ -154,8 +158,9 @@ def _shapes(model: mujoco.MjModel) -> dict[str, tuple[int, ...]]:
     }
 
 
-def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | None) -> dict:
-    """Write the states into a Batch, step (or only run kinematics when ctrl is None), read back."""
+def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | None, xfrc: np.ndarray | None = None) -> dict:
+    """Write the states into a Batch, step (or only run kinematics when ctrl is None), read back.
+    xfrc: body wrenches for the step; None clears any a previous call left in the Batch."""
     shapes = pool.shapes
     lead = state["qpos"].shape[:-1]
     n = int(np.prod(lead, dtype=np.int64))
@@ -166,6 +171,7 @@ def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | 
         b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
     else:
         b.bind("ctrl")[:] = np.reshape(ctrl, (n, pool.model.nu))
+        b.bind("xfrc_applied")[:] = 0.0 if xfrc is None else np.reshape(xfrc, (n, pool.model.nbody, 6))
         b.step(nstep=substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
     return {name: np.asarray(b.bind(name), np.float32).reshape(lead + shape) for name, shape in shapes.items()}
 
@@ -179,15 +185,16 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
     f32 = jnp.float32
     result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in pool.shapes.items()}
 
-    def call(state: CState, ctrl: jax.Array | None) -> tuple[CState, Kinematics]:
+    def call(state: CState, ctrl: jax.Array | None, xfrc: jax.Array | None = None) -> tuple[CState, Kinematics]:
         args = state._asdict()
 
-        def host(args, ctrl=None):
-            return _run_batch(pool, substeps, {k: np.asarray(v) for k, v in args.items()}, None if ctrl is None else np.asarray(ctrl))
+        def host(args, ctrl=None, xfrc=None):
+            arrays = {k: np.asarray(v) for k, v in args.items()}
+            return _run_batch(pool, substeps, arrays, *(None if a is None else np.asarray(a) for a in (ctrl, xfrc)))
 
         # "broadcast_all": under vmap the callback sees the whole batch at once, every argument
         # with the leading batch axes; unbatched it sees one simulation.
-        operands = (args,) if ctrl is None else (args, ctrl)
+        operands = tuple(a for a in (args, ctrl, xfrc) if a is not None)
         out = jax.pure_callback(host, result, *operands, vmap_method="broadcast_all")
         new = CState(**{k: out[k] for k in _STATE_FIELDS})
         return new, Kinematics(new.qpos, new.qvel, *(out[k] for k in _KIN_FIELDS))
@@ -202,7 +209,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
 
     return Physics(
         init=init,
-        step=lambda state, ctrl: call(state, jnp.asarray(ctrl, f32)),
+        step=lambda state, ctrl, xfrc=None: call(state, jnp.asarray(ctrl, f32), None if xfrc is None else jnp.asarray(xfrc, f32)),
         kinematics=lambda state: call(state, None)[1],
         qpos=lambda s: s.qpos,
         qvel=lambda s: s.qvel,

@@ -71,8 +71,34 @@ def _cycle(qpos: np.ndarray) -> np.ndarray:
     return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], quat.wrap_angle(yaw1 - yaw0)])
 
 
-def make_clip_library(ragdoll: Ragdoll, motions: Sequence[Motion], dt: float) -> ClipLibrary:
-    """Resample `motions` at 1/dt and convert them to ragdoll qpos/qvel (host side, NumPy)."""
+GROUND_PERCENTILE = 25.0
+"""The sole height a grounded clip puts at z = 0: this percentile of the per-frame lowest sole
+point, i.e. the stance frames (walks always have a foot down; runs about a third of the time)."""
+
+
+def sole_heights(ragdoll: Ragdoll, qpos: np.ndarray) -> np.ndarray:
+    """[T] the lowest point of any foot collider per frame (world z, m), host side."""
+    model = ragdoll.model
+    data = mujoco.MjData(model)
+    feet = [b for b, part in enumerate(ragdoll.topology.part) if part == "foot"] or list(range(ragdoll.num_bodies))
+    out = np.empty(len(qpos))
+    for t, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        out[t] = min(ragdoll.colliders[b].lowest_z(data.xpos[ragdoll.body_ids[b]], data.xquat[ragdoll.body_ids[b]]) for b in feet)
+    return out
+
+
+def ground_offset(ragdoll: Ragdoll, qpos: np.ndarray) -> float:
+    """The root height change (m) that puts a clip's stance soles on the floor (see
+    `GROUND_PERCENTILE`): mocap floors rarely sit at the ragdoll's z = 0, and a reference
+    floating above or sunk into the floor cannot be tracked by a body that stands on it."""
+    return -float(np.percentile(sole_heights(ragdoll, qpos), GROUND_PERCENTILE))
+
+
+def make_clip_library(ragdoll: Ragdoll, motions: Sequence[Motion], dt: float, ground: bool = False) -> ClipLibrary:
+    """Resample `motions` at 1/dt and convert them to ragdoll qpos/qvel (host side, NumPy);
+    `ground`: move each clip's root by its `ground_offset`."""
     if not motions:
         raise ValueError("clip playback needs at least one motion")
     model = ragdoll.model
@@ -81,6 +107,8 @@ def make_clip_library(ragdoll: Ragdoll, motions: Sequence[Motion], dt: float) ->
         q = motion_to_qpos(ragdoll, resample(m, 1.0 / dt))
         if len(q) < 2:
             raise ValueError(f"{m.source}: clip {m.name!r} is shorter than two control steps ({dt} s)")
+        if ground:
+            q[:, 2] += ground_offset(ragdoll, q)
         v = np.zeros((len(q), model.nv))
         for t in range(len(q) - 1):
             mujoco.mj_differentiatePos(model, v[t], dt, q[t], q[t + 1])

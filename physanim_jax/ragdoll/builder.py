@@ -18,7 +18,7 @@ from physanim_jax.ragdoll import dof
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.ragdoll.topology import Topology, analyse
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, motion_fk
 
 FLOOR = "floor"
 # contype/conaffinity bits: the floor collides with every body; bodies with each other only
@@ -162,8 +162,28 @@ def _capsule(start: np.ndarray, end: np.ndarray, radius: float) -> Collider:
     return Collider("capsule", 0.5 * (start + end), _rot_between(np.array([0.0, 0.0, 1.0]), axis), np.array([radius, half, 0.0]))
 
 
-def _colliders(topo: Topology, config: RagdollConfig) -> list[Collider]:
-    """Each body's collider by its part (see `RagdollConfig` for the rules)."""
+def stance_up(rig: Rig, topo: Topology, motions: Sequence[Motion], percentile: float = 30.0) -> dict[int, np.ndarray]:
+    """Per foot body, the world up axis of its stance, in the rest pose's world frame: the median,
+    in the body's own frame, of the up axis over the frames where its joint is in the lowest
+    `percentile` % of its heights, taken back to the rest pose. Mocap rest poses (a T-pose) rarely
+    hold the feet as they stand on the floor; a box built flat in the rest pose lands on an
+    edge in every step."""
+    fk = [motion_fk(rig, m) for m in motions]
+    out = {}
+    for b, j in enumerate(topo.kept):
+        if topo.part[b] != "foot":
+            continue
+        heights = np.concatenate([pos[:, j, 2] for pos, _ in fk])
+        ups = np.concatenate([quat.rotate(quat.conj(rot[:, j]), np.array([0.0, 0.0, 1.0])) for _, rot in fk])
+        stance = heights <= np.percentile(heights, percentile)
+        up = np.median(ups[stance], axis=0)  # robust to the odd kneel or tiptoe among them
+        out[b] = quat.rotate(topo.rest_rot[j], up / np.linalg.norm(up))
+    return out
+
+
+def _colliders(topo: Topology, config: RagdollConfig, up: dict[int, np.ndarray] | None = None) -> list[Collider]:
+    """Each body's collider by its part (see `RagdollConfig` for the rules); `up`: per foot body,
+    the axis its box's sole faces away from (rest-pose world frame; default world +Z)."""
     out = []
     shoulder_span = float(topo.span[[b for b, p in enumerate(topo.part) if p == "spine"]].max(initial=0.0))
     torso_radius = max(config.torso_radius_fraction * shoulder_span, config.torso_min_radius_fraction * topo.height)
@@ -189,16 +209,17 @@ def _colliders(topo: Topology, config: RagdollConfig) -> list[Collider]:
             cap = _capsule(local(centre - half_span), local(centre + half_span), radius)
         elif part == "foot":
             d = tip - w_pos
-            x = np.array([d[0], d[1], 0.0]) / max(np.linalg.norm(d[:2]), 1e-9)
+            z = np.array([0.0, 0.0, 1.0]) if up is None else up[b]
+            x = d - np.dot(d, z) * z  # forward, in the sole's plane
+            x = x / max(np.linalg.norm(x), 1e-9)
             is_heel = topo.part[topo.parent[b]] != "foot"
             heel = 0.5 * foot_width if is_heel else 0.0
             start = w_pos - heel * x
             end = w_pos + max(float(np.dot(d, x)), config.min_foot_length_fraction * topo.height) * x
             min_height = config.foot_height_fraction * topo.height if is_heel else config.min_foot_height
             height = max(w_pos[2] - topo.ground_z, min_height)
-            centre = 0.5 * (start + end)
-            centre[2] = w_pos[2] - 0.5 * height  # the box hangs from the joint down to the sole
-            box_rot = quat.from_matrix(np.stack([x, np.cross([0.0, 0.0, 1.0], x), [0.0, 0.0, 1.0]], axis=1))
+            centre = 0.5 * (start + end) - 0.5 * height * z  # the box hangs from the joint down to the sole
+            box_rot = quat.from_matrix(np.stack([x, np.cross(z, x), z], axis=1))
             size = np.array([0.5 * np.linalg.norm(end - start), 0.5 * foot_width, 0.5 * height])
             cap = Collider("box", local(centre), quat.normalize(quat.mul(to_local, box_rot)), size)
         else:
@@ -243,7 +264,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     h = dof.clip_rotations(topo, rest_rot, motions)
     axes = dof.body_axes(topo, h)
     rom = dof.range_of_motion(h, axes, config)
-    colliders = _colliders(topo, config)
+    colliders = _colliders(topo, config, stance_up(rig, topo, motions) if config.feet_from_stance else None)
     names = [rig.joint_names[j] for j in topo.kept]
     # The rest pose stands on the floor: its lowest collider point at z = 0.
     lowest = min(c.lowest_z(topo.rest_pos[j], topo.rest_rot[j]) for c, j in zip(colliders, topo.kept))
@@ -310,9 +331,12 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     kp, kd, force = [], [], []
     total_mass = float(model.body_mass[body_ids].sum())
     torque_cap = config.torque_cap_fraction * total_mass * 9.81 * topo.height
+    # The stiffness floor as an inertia floor (kp = omega^2 I), so damping keeps ratio zeta.
+    com_height = float(data.subtree_com[body_ids[0], 2])
+    min_inertia = max(config.min_inertia, config.min_stiffness_fraction * total_mass * 9.81 * com_height / config.omega**2)
     for b, a in hinge_rows:
         jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a))
-        inertia = max(_subtree_inertia(model, data, body_ids[b], data.xanchor[jid], data.xaxis[jid]), config.min_inertia)
+        inertia = max(_subtree_inertia(model, data, body_ids[b], data.xanchor[jid], data.xaxis[jid]), min_inertia)
         kp.append(config.omega**2 * inertia)
         kd.append(2.0 * config.zeta * config.omega * inertia)
         force.append(min(kp[-1] * config.max_torque_angle, torque_cap))

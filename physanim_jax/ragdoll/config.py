@@ -66,6 +66,11 @@ class RagdollConfig:
     foot_height_fraction: float = 0.04
     """The foot box (from the ankle down to the sole) is at least this fraction of the
     standing height: rest poses often hold the foot flat with the ankle near the floor."""
+    feet_from_stance: bool = False
+    """Foot and toe boxes lie flat in the pose the clips stand in (`builder.stance_up`) instead
+    of the rest pose. Off by default: on the CMU walk it lowered the ankle boxes' median stance
+    tilt from 17.6-23.1 to 11.8-23.9 degrees but not the toes' (34-37), which roll through the
+    stance; DeepMimic's feet are already flat (2 degrees) either way."""
     min_foot_height: float = 0.025
     """Smallest toe box height in metres (a toe joint at sole level)."""
     leaf_length_fraction: float = 0.5
@@ -80,6 +85,14 @@ class RagdollConfig:
     """PD damping ratio."""
     min_inertia: float = 0.05
     """Floor on I (kg m^2) in the gain rule, so distal joints (ankles) can carry load."""
+    min_stiffness_fraction: float = 0.85
+    """Every hinge's stiffness is at least this fraction of M g h_COM (N m / rad; total mass,
+    rest-pose centre-of-mass height): what an ankle needs to hold the whole body upright as an
+    inverted pendulum, so the floor scales with the character instead of being a fixed inertia.
+    0.85 gives the DeepMimic humanoid's ankles 405 (DeepMimic's own: 400), the CMU walk's 310; 0: the
+    paper's rule.
+    Higher floors push the lightest bodies (toes, hands) near the explicit stability limit of
+    120 Hz physics."""
     max_torque_angle: float = 1.0
     """Force limit = stiffness x this angle (radians), at most `torque_cap_fraction` x
     total mass x g x height (0.3 gives ~250 N m for a 1.7 m, 50 kg ragdoll)."""

@@ -27,8 +27,9 @@ def observation_size(ragdoll: Ragdoll) -> int:
     return ragdoll.num_dof + len(ragdoll.observed_bodies) * 6 * 2 + N_STATS
 
 
-def format_report(ragdoll: Ragdoll, motions: Sequence[Motion]) -> str:
-    """A plain-text report of a generated ragdoll."""
+def format_report(ragdoll: Ragdoll, motions: Sequence[Motion], observation: tuple[str, int] | None = None) -> str:
+    """A plain-text report of a generated ragdoll; `observation`: (name, size) of the env's
+    observation for this ragdoll, reported beside DReCon's N_obs."""
     rig = ragdoll.rig
     frames = sum(m.num_frames for m in motions)
     lines = [
@@ -56,4 +57,6 @@ def format_report(ragdoll: Ragdoll, motions: Sequence[Motion]) -> str:
         f"Observed bodies ({len(observed)}): {', '.join(observed)}",
         f"N_obs = N_dof + N_observed_bodies * 6 * 2 + N_stats = {ragdoll.num_dof} + {len(observed)} * 12 + {N_STATS} = {observation_size(ragdoll)}",
     ]
+    if observation is not None:
+        lines.append(f"N_obs of the {observation[0]!r} observation (the environment's default): {observation[1]}")
     return "\n".join(lines)

@@ -31,12 +31,11 @@ class RigSource:
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO's settings. Defaults follow the system we implement (ML-Agents there: 2x512 networks,
-    learning rate 1e-4 decaying linearly, gamma 0.99, lambda 0.95, clip 0.2, 3 epochs, entropy
-    coefficient 9e-3), except where thousands of batched environments call for otherwise:
-    a batch of num_envs x unroll_length (8192 by default, ML-Agents' 2048 x 10 buffer is 20480)
-    split into `num_minibatches`, and a learning rate of 3e-4 (batched PPO in Brax and
-    PureJaxRL), since each update sees fresher, more decorrelated data than one Unity scene's.
+    """PPO's settings: the recipe that tracks (README: "The default recipe"). Where they differ
+    from the system we implement (ML-Agents there: 2x512 networks, learning rate 1e-4 decaying
+    linearly, gamma 0.99, entropy coefficient 9e-3, initial std about 1; `configs/ppo/paper.yaml`),
+    each field says why. Shared with it: lambda 0.95, clip 0.2, 3 epochs; the batch is
+    num_envs x unroll_length (8192, ML-Agents' buffer is 20480) split into `num_minibatches`.
     """
 
     num_envs: int = 256
@@ -48,30 +47,39 @@ class PPOConfig:
     transitions; that batch size must be divisible by it."""
     num_epochs: int = 3
     """Passes over each iteration's batch."""
-    learning_rate: float = 3e-4
-    """Adam's initial step size."""
-    lr_schedule: str = "linear"
-    """"linear": decays to 0 over the run's updates (ML-Agents' default); "constant"."""
-    gamma: float = 0.99
-    """Discount."""
+    learning_rate: float = 1e-4
+    """Adam's initial step size (the "adaptive" schedule moves it)."""
+    lr_schedule: str = "adaptive"
+    """"linear": decays to 0 over the run's updates (ML-Agents' default); "constant";
+    "adaptive": kept near `desired_kl` (rsl_rl's rule, see `ppo.adapt_learning_rate`)."""
+    desired_kl: float = 0.02
+    """The KL per SGD step the "adaptive" schedule aims at. 0.01 (rsl_rl's) pinned the step size
+    at its floor with a 0.2 std; fixed steps of 3e-4 gave KL 0.06-0.08 and clip fraction 0.5."""
+    gamma: float = 0.95
+    """Discount (DeepMimic's: a 0.7 s horizon at 30 Hz is what balance needs; 0.99 values 3 s)."""
     gae_lambda: float = 0.95
     """GAE's lambda."""
     clip_epsilon: float = 0.2
     """PPO's ratio clip."""
-    entropy_cost: float = 9e-3
-    """Weight of the entropy bonus, on the entropy per action dimension (ML-Agents' beta)."""
+    entropy_cost: float = 0.0
+    """Weight of the entropy bonus, on the entropy per action dimension (ML-Agents' beta; its
+    9e-3 is in configs/ppo/paper.yaml). 0: exploration stays near `init_log_std`, as in the
+    tracking systems that fix their noise (DeepMimic, MimicKit, ProtoMotions)."""
     value_cost: float = 0.5
     """Weight of the value loss."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
-    policy_hidden: tuple[int, ...] = (512, 512)
-    """Hidden layer sizes of the policy MLP."""
-    value_hidden: tuple[int, ...] = (512, 512)
+    policy_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the policy MLP (the paper's 2x512 learned no faster per step and
+    cost 20% of the training throughput on a 2-core CPU)."""
+    value_hidden: tuple[int, ...] = (256, 256)
     """Hidden layer sizes of the value MLP."""
     activation: str = "elu"
     """Hidden activation: "elu", "tanh", "relu" or "swish" (ONNX export maps each one)."""
-    init_log_std: float = -0.5
-    """Initial log standard deviation of the Gaussian policy (state-independent, learned)."""
+    init_log_std: float = -1.6
+    """Initial log standard deviation of the Gaussian policy (state-independent, learned): std
+    0.2, in action units before smoothing and the residual scale (about 0.02 rad on the PD
+    targets), near DeepMimic's and MimicKit's 0.05 rad; more noise (smoothing 0.5) learned slower."""
     normalize_observations: bool = True
     """Running mean/std normalisation of observations (part of the policy, so export carries it)."""
     observation_clip: float = 5.0
@@ -93,8 +101,8 @@ class PPOConfig:
             raise ValueError(
                 f"num_envs x unroll_length ({self.batch_size}) must be divisible by num_minibatches ({self.num_minibatches})"
             )
-        if self.lr_schedule not in ("linear", "constant"):
-            raise ValueError(f"lr_schedule must be 'linear' or 'constant', got {self.lr_schedule!r}")
+        if self.lr_schedule not in ("linear", "constant", "adaptive"):
+            raise ValueError(f"lr_schedule must be 'linear', 'constant' or 'adaptive', got {self.lr_schedule!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
 
@@ -112,10 +120,19 @@ class ExperimentConfig:
     """Seeds everything: parameters, environments, minibatch shuffles."""
     total_env_steps: int = 10_000_000
     """Environment (control) steps to train for, rounded up to whole iterations."""
+    time_budget_minutes: float | None = None
+    """Also stop once this many minutes of wall-clock time have been spent training (setup and
+    compilation included), whichever of the two comes first; a resumed run continues the count.
+    None: no time limit."""
     checkpoint_every: int = 50
     """Save a checkpoint every this many iterations (and always at the end)."""
     keep_checkpoints: int = 3
     """Keep the last this many checkpoints."""
+    eval_starts: int = 4
+    """At each checkpoint, evaluate the deterministic policy from this many evenly spaced start
+    frames per clip (`eval/*` metrics, see `train.evaluate`); 0: no evaluation."""
+    eval_horizon_seconds: float = 10.0
+    """Episode length of those evaluations."""
     log_every: int = 1
     """Write metrics every this many iterations."""
     resume: bool = True

@@ -1,16 +1,27 @@
-"""Policy evaluation: every environment plays one episode from a fresh reset, no auto-reset.
+"""Policy evaluation, no auto-reset.
 
-Used by the learning test and the learning-curve benchmark to compare a trained policy with the
-initial or the zero-action policy on the same starts (same key)."""
+`make_evaluator`: any env, every environment plays one episode from a fresh random reset (the
+learning test and the learning-curve benchmark compare policies on the same starts).
+
+`make_tracking_evaluator`: a DReCon env's tracking figures, as `physanim evaluate` prints them and the
+training loop logs them at each checkpoint: the policy from evenly spaced start frames of every
+clip, for a horizon, optionally pushed; per clip, survival and the tracking errors averaged over
+the frames each episode survives.
+"""
 
 from __future__ import annotations
 
-from typing import Callable
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from physanim_jax.env.features import features, reference_features
 from physanim_jax.env.wrappers import Batched
+from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
 
 
 def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
@@ -30,7 +41,7 @@ def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
             state = batched.step(state, act(state.obs, k))
             ret = ret + alive * state.reward
             length = length + alive
-            failed = failed + alive * state.done * (1.0 - state.truncated)
+            failed = failed + alive * failure(state)
             alive = alive * (1.0 - state.done)
             return (state, ret, length, alive, failed), None
 
@@ -46,7 +57,215 @@ def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
     return jax.jit(evaluate, static_argnums=0)
 
 
+def failure(state) -> jax.Array:
+    """1.0 where a step ended its episode by a failure (not a truncation), else 0.0."""
+    return state.done * (1.0 - state.truncated)
+
+
 def zero_action(action_size: int) -> Callable:
     """The policy that always outputs 0 (the motors' rest behaviour: mid-range targets for
     "absolute", the reference pose for "residual")."""
     return lambda obs, key: jnp.zeros(obs.shape[:-1] + (action_size,), jnp.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Tracking evaluation
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Which episodes a tracking evaluation plays."""
+
+    starts: int = 16
+    """Start frames per clip, evenly spaced from the clip's first frame."""
+    horizon_seconds: float = 10.0
+    """Episode length; a clip that ends sooner ends its episode as a success."""
+    push_newtons: float = 0.0
+    """Also play every start with horizontal torso pushes of this force (0: no pushed episodes)."""
+    push_every_seconds: float = 2.0
+    """A push starts this often (the first after one period)..."""
+    push_seconds: float = 0.2
+    """...and lasts this long, in a random horizontal direction."""
+
+    def __post_init__(self):
+        if self.starts < 1 or not self.horizon_seconds > 0 or self.push_newtons < 0:
+            raise ValueError("evaluation needs starts >= 1, horizon_seconds > 0 and push_newtons >= 0")
+
+
+def start_states(library: ClipLibrary, starts: int) -> PlaybackState:
+    """[C * starts] playback states: per clip, `starts` frames evenly spaced over the frames a
+    reset may start on, the first being the clip's own start (repeats when a clip is shorter)."""
+    clips, frames = [], []
+    for c, n in enumerate(np.asarray(library.num_frames)):
+        last = int(n) - 2  # as `playback_reset`: one before the end
+        clips += [c] * starts
+        frames += [int(math.floor(i * (last + 1) / starts)) for i in range(starts)]
+    e = len(clips)
+    return PlaybackState(clip=jnp.asarray(clips, jnp.int32), frame=jnp.asarray(frames, jnp.int32), offset=jnp.zeros((e, 3), jnp.float32))
+
+
+def tracking_errors(env, state) -> dict:
+    """Per-frame errors of one env state (unbatched), world frame: mean body-origin distance (m),
+    mean absolute hinge-angle difference (rad), horizontal root distance (m)."""
+    sim = features(env.tables, env.physics.kinematics(state.physics))
+    ref = reference_features(env.reference, state.reference)
+    q_sim = env.physics.qpos(state.physics)
+    q_ref, _ = env.controller.pose(state.reference)
+    return {
+        "position": jnp.mean(jnp.linalg.norm(sim.body_pos - ref.body_pos, axis=-1)),
+        "joint": jnp.mean(jnp.abs(q_sim[env.qpos_adr] - q_ref[env.qpos_adr])),
+        "root": jnp.linalg.norm(sim.body_pos[0, :2] - ref.body_pos[0, :2]),
+    }
+
+
+def push_forces(key: jax.Array, num_envs: int, steps: int, dt: float, config: EvalConfig) -> jax.Array:
+    """[steps, num_envs, 3] the push schedule: `push_newtons` in a random horizontal direction
+    (one per push and env) for `push_seconds` every `push_every_seconds`, zero in between."""
+    period = max(int(round(config.push_every_seconds / dt)), 1)
+    length = max(int(round(config.push_seconds / dt)), 1)
+    t = np.arange(steps)
+    on = ((t % period) < length) & (t >= period)
+    angle = jax.random.uniform(key, (steps // period + 1, num_envs), maxval=2.0 * jnp.pi)[t // period]
+    force = config.push_newtons * jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros_like(angle)], axis=-1)
+    return force * jnp.asarray(on, jnp.float32)[:, None, None]
+
+
+def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable | None = None) -> Callable:
+    """`rollout(act, params, key, pushes [steps, E, 3] or None) -> per-frame dict [steps, E]` of
+    `tracking_errors` plus "alive" (the frame was reached and the episode has not failed) and
+    "failed" (this step ended the episode in a failure). `act(params, obs [E, N_obs]) -> actions`
+    is static (compiled once per function), `params` any pytree it reads. `step(state, action,
+    push)` defaults to `env.step`."""
+    step = env.step if step is None else step
+    reset = jax.vmap(env.reset_from)
+    errors = jax.vmap(lambda s: tracking_errors(env, s))
+    num = starts.clip.shape[0]
+
+    def rollout(act, params, key, pushes):
+        state = reset(starts, jax.random.split(key, num))
+        no_push = jnp.zeros((steps, num, 3), jnp.float32)
+
+        def one_step(carry, push):
+            state, running = carry
+            state = jax.vmap(step)(state, act(params, state.obs), push)
+            failed = running * failure(state)
+            frame = errors(state) | {"alive": running * (1.0 - failed), "failed": failed}
+            return (state, running * (1.0 - state.done)), frame
+
+        _, frames = jax.lax.scan(one_step, (state, jnp.ones(num, jnp.float32)), no_push if pushes is None else pushes)
+        return frames
+
+    return jax.jit(rollout, static_argnums=0)
+
+
+def summarise(frames: dict, clip_of: np.ndarray, names: Sequence[str], dt: float, pushed: dict | None = None) -> dict:
+    """Per clip figures from per-frame arrays [steps, E] (host side, NumPy); see `evaluate_tracking`."""
+    frames = {k: np.asarray(v, np.float64) for k, v in frames.items()}
+    alive = frames["alive"]
+    out = {}
+    for c, name in enumerate(names):
+        cols = clip_of == c
+        a = alive[:, cols]
+        lived = np.maximum(a.sum(0), 1.0)
+
+        def per_episode(key, scale):
+            return scale * (frames[key][:, cols] * a).sum(0) / lived
+
+        pooled = frames["position"][:, cols][a > 0] * 100.0
+        root = frames["root"][:, cols]
+        survived = 1.0 - frames["failed"][:, cols].sum(0)
+        row = {
+            "starts": int(cols.sum()),
+            "survival": float(survived.mean()),
+            "seconds_survived": {"mean": float(a.sum(0).mean() * dt), "min": float(a.sum(0).min() * dt)},
+            "position_error_cm": {
+                "mean": float(per_episode("position", 100.0).mean()),
+                "p95": float(np.percentile(pooled, 95)) if pooled.size else math.nan,
+            },
+            "joint_error_deg": {"mean": float(per_episode("joint", 180.0 / math.pi).mean())},
+            "root_drift_cm": {
+                "mean": float(per_episode("root", 100.0).mean()),
+                "max": float(100.0 * (root * a).max()) if a.any() else math.nan,
+            },
+            "push_survival": None,
+        }
+        if pushed is not None:
+            row["push_survival"] = float(1.0 - np.asarray(pushed["failed"], np.float64)[:, cols].sum(0).mean())
+        out[name] = row
+    return out
+
+
+def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callable | None = None) -> Callable:
+    """`evaluate(act, params, seed=0) -> {clip name: figures}` on `env` (a DReConEnv) for
+    `act(params, obs [E, N_obs]) -> actions` (see `make_tracking_rollout`); built once, so a
+    training run re-evaluates new parameters without recompiling. The figures: starts (episodes),
+    survival (fraction that reach the horizon or the clip end without
+    starts (episodes), survival (fraction that reach the horizon or the clip end without
+    failing), seconds_survived {mean, min}, position_error_cm {mean, p95} (all ragdoll bodies,
+    sim vs reference, world frame), joint_error_deg {mean} (hinge angles), root_drift_cm {mean,
+    max} (horizontal), push_survival (survival of the same starts pushed; None without pushes).
+    Means are over episodes of each episode's mean over the frames it survives; p95 over all
+    those frames. Deterministic given `seed` (it only draws the push directions)."""
+    dt = env.config.control_dt
+    steps = max(int(round(config.horizon_seconds / dt)), 1)
+    starts = start_states(env.library, config.starts)
+    rollout = make_tracking_rollout(env, starts, steps, step)
+    clip_of = np.asarray(starts.clip)
+
+    def evaluate(act, params, seed: int = 0):
+        key = jax.random.key(seed)
+        frames = jax.device_get(rollout(act, params, key, None))
+        pushed = None
+        if config.push_newtons > 0:
+            pushes = push_forces(jax.random.fold_in(key, 1), clip_of.shape[0], steps, dt, config)
+            pushed = jax.device_get(rollout(act, params, key, pushes))
+        return summarise(frames, clip_of, env.clip_names, dt, pushed)
+
+    return evaluate
+
+
+def policy_actor(networks) -> Callable:
+    """`act(params, obs)` of a trained policy: deterministic, params = (network params, normaliser)."""
+    from physanim_jax.train.networks import make_policy
+
+    return lambda params, obs: make_policy(networks, params[0], params[1], deterministic=True)(obs, None)
+
+
+def zero_actor(action_size: int) -> Callable:
+    """`act(params, obs)` of the zero-action policy (params unused)."""
+    return lambda params, obs: zero_action(action_size)(obs, None)
+
+
+CLIP_COLUMNS = (
+    ("survival", lambda r: f"{100 * r['survival']:.0f}%"),
+    ("s survived (mean/min)", lambda r: f"{r['seconds_survived']['mean']:.1f}/{r['seconds_survived']['min']:.1f}"),
+    ("pos err cm (mean/p95)", lambda r: f"{r['position_error_cm']['mean']:.1f}/{r['position_error_cm']['p95']:.1f}"),
+    ("joint err deg", lambda r: f"{r['joint_error_deg']['mean']:.1f}"),
+    ("root drift cm (mean/max)", lambda r: f"{r['root_drift_cm']['mean']:.1f}/{r['root_drift_cm']['max']:.1f}"),
+    ("push survival", lambda r: "-" if r["push_survival"] is None else f"{100 * r['push_survival']:.0f}%"),
+)
+
+
+def format_table(clips: dict) -> str:
+    """The per-clip figures of a tracking evaluation as a plain-text table, one row per clip."""
+    header = ["clip", "starts", *(name for name, _ in CLIP_COLUMNS)]
+    rows = [[name, str(r["starts"]), *(f(r) for _, f in CLIP_COLUMNS)] for name, r in clips.items()]
+    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
+    return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in [header, *rows])
+
+
+def flat_metrics(clips: dict) -> dict:
+    """Tracking figures as `eval/<figure>` training metrics: means over clips (the curve a run logs)."""
+    figures = {
+        "eval/survival": lambda r: r["survival"],
+        "eval/seconds_survived": lambda r: r["seconds_survived"]["mean"],
+        "eval/position_error_cm": lambda r: r["position_error_cm"]["mean"],
+        "eval/joint_error_deg": lambda r: r["joint_error_deg"]["mean"],
+        "eval/root_drift_cm": lambda r: r["root_drift_cm"]["mean"],
+    }
+    out = {k: float(np.mean([f(r) for r in clips.values()])) for k, f in figures.items()}
+    pushed = [r["push_survival"] for r in clips.values() if r["push_survival"] is not None]
+    if pushed:
+        out["eval/push_survival"] = float(np.mean(pushed))
+    return out

@@ -29,6 +29,7 @@ from physanim_jax.rig.loaders import load
 from physanim_jax.rig.serialize import motion_from_dict, motion_to_dict, rig_from_dict, rig_to_dict
 from physanim_jax.rig.skeleton import Motion, Rig
 from physanim_jax.train.config import TrainConfig, to_dict
+from physanim_jax.train.evaluate import EvalConfig, flat_metrics, make_tracking_evaluator, policy_actor
 from physanim_jax.train.metrics import MetricsLogger, Progress
 from physanim_jax.train.ppo import TrainState, make_trainer, state_shardings
 
@@ -123,13 +124,16 @@ def _check_same_task(path: str, saved: dict, config: TrainConfig) -> None:
 
 
 def train(
-    config: TrainConfig, run_dir: str | os.PathLike, on_iteration: Callable[[int, dict], None] | None = None
+    config: TrainConfig, run_dir: str | os.PathLike, on_iteration: Callable[[int, dict, TrainState], None] | None = None
 ) -> TrainResult:
-    """Train (or resume) the run in `run_dir` to `config.experiment.total_env_steps`.
+    """Train (or resume) the run in `run_dir` to `config.experiment.total_env_steps`, or until
+    `config.experiment.time_budget_minutes` is spent (counted over every resumption).
 
-    on_iteration(env_steps, metrics) is called after each iteration (a progress hook; an
+    on_iteration(env_steps, metrics, state) is called after each iteration (a progress or
+    evaluation hook; the state is only valid until the next iteration; an
     exception raised there stops the run, after any checkpoint being written is finished).
     """
+    started = time.perf_counter()
     exp, ppo = config.experiment, config.ppo
     if exp.distributed and not jax.distributed.is_initialized():
         jax.distributed.initialize()
@@ -156,14 +160,18 @@ def train(
         )
         _, saved_config, _ = ckpt.restore_metadata()
         _check_same_task(str(ckpt.directory), saved_config, config)
-        _, state, _, _ = ckpt.restore(abstract)
+        step, state, _, _ = ckpt.restore(abstract)
+        trained_before = float(ckpt.restore_progress(step).get("train_seconds", 0.0))
     else:
         if ckpt.latest_step() is not None:
             raise CheckpointError(
                 ckpt.directory, "holds checkpoints and resume is off; use a new run folder so nothing is overwritten"
             )
         state = trainer.init(key)
+        trained_before = 0.0
     start = int(state.iteration)
+    budget = math.inf if exp.time_budget_minutes is None else 60.0 * exp.time_budget_minutes
+    evaluate = make_checkpoint_evaluation(env, trainer.networks, exp) if lead else None
 
     metrics: dict = {}
     try:
@@ -171,7 +179,8 @@ def train(
             MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead) as log,
             Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress and lead) as progress,
         ):
-            for it in range(start, num_iterations):
+            # A resumed run whose budget is already spent has nothing left to do.
+            for it in range(start, num_iterations if trained_before < budget else start):
                 t0 = time.perf_counter()
                 state, metrics = trainer.iterate(state)
                 metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
@@ -179,18 +188,37 @@ def train(
                 metrics["perf/env_steps_per_s"] = batch / seconds
                 metrics["perf/iteration_s"] = seconds
                 steps = (it + 1) * batch
-                done = it + 1 == num_iterations
+                trained = trained_before + time.perf_counter() - started
+                out_of_time = trained >= budget
+                done = it + 1 == num_iterations or out_of_time
+                checkpoint = (it + 1) % exp.checkpoint_every == 0 or done
+                progress_item = {"train_seconds": trained, "env_steps": steps}
+                if checkpoint and evaluate is not None:
+                    progress_item["evaluation"] = evaluate(state)
+                    metrics |= flat_metrics(progress_item["evaluation"])
                 if (it + 1) % exp.log_every == 0 or done:
                     log.log(steps, metrics)
-                if (it + 1) % exp.checkpoint_every == 0 or done:
-                    ckpt.save(steps, state, config_dict, character)
+                if checkpoint:
+                    ckpt.save(steps, state, config_dict, character, progress_item)
                 progress.update(batch, metrics)
                 if on_iteration is not None:
-                    on_iteration(steps, metrics)
+                    on_iteration(steps, metrics, state)
+                if out_of_time:
+                    break
     finally:
         ckpt.close()
     if exp.plot and lead:
         from physanim_jax.train.plot import plot_run
 
         plot_run(run_dir)
-    return TrainResult(state, num_iterations * batch, metrics, run_dir)
+    return TrainResult(state, int(state.iteration) * batch, metrics, run_dir)
+
+
+def make_checkpoint_evaluation(env: DReConEnv, networks, exp) -> Callable[[TrainState], dict] | None:
+    """The small, fixed tracking evaluation a run logs at each checkpoint (None when
+    `exp.eval_starts` is 0): `evaluate(state) -> {clip: figures}`, compiled once."""
+    if exp.eval_starts <= 0:
+        return None
+    evaluate = make_tracking_evaluator(env, EvalConfig(starts=exp.eval_starts, horizon_seconds=exp.eval_horizon_seconds))
+    act = policy_actor(networks)
+    return lambda state: evaluate(act, (state.params, state.normalizer), seed=exp.seed)

@@ -15,6 +15,8 @@ PLOT_NAME = "training_curves.png"
 # (title, metric names); a name ending in "/" takes every metric with that prefix. Losses get a panel each because their
 # scales differ by orders of magnitude (value loss vs policy loss), which would flatten the others on a shared axis.
 PANELS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("Evaluation: survival", ("eval/survival", "eval/push_survival")),
+    ("Evaluation: position error (cm)", ("eval/position_error_cm",)),
     ("Episode return", ("episode/return",)),
     ("Episode length", ("episode/length",)),
     ("Reward terms (per step)", ("reward/",)),
@@ -26,6 +28,8 @@ PANELS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("Clip fraction", ("loss/clip_fraction",)),
     ("Env steps/s", ("perf/env_steps_per_s",)),
 )
+SPARSE = "eval/"
+"""Metrics logged only at some iterations (the checkpoint evaluations)."""
 _NCOLS = 3
 
 
@@ -62,11 +66,14 @@ def plot_run(run_dir: str | os.PathLike, out: str | os.PathLike | None = None) -
     axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
     for ax, (title, series) in zip(axes, panels):
         for key, ys in series.items():
-            (line,) = ax.plot(steps, ys, linewidth=1.2, label=key.split("/", 1)[1] if len(series) > 1 else None)
+            xs = steps
+            if key.startswith(SPARSE):  # logged only at checkpoints: join the points, gaps are not missing data
+                xs, ys = zip(*[(x, y) for x, y in zip(steps, ys) if math.isfinite(y)])
+            (line,) = ax.plot(xs, ys, linewidth=1.2, label=key.split("/", 1)[1] if len(series) > 1 else None)
             # A finite value between two NaNs draws no line segment; mark it so it is not lost.
             lone = [i for i, y in enumerate(ys) if math.isfinite(y) and _gap(ys, i - 1) and _gap(ys, i + 1)]
             if lone:
-                ax.plot([steps[i] for i in lone], [ys[i] for i in lone], ".", color=line.get_color())
+                ax.plot([xs[i] for i in lone], [ys[i] for i in lone], ".", color=line.get_color())
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("env steps")
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))

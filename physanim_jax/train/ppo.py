@@ -1,8 +1,8 @@
 """PPO as pure functions: `make_trainer(env, config, num_iterations) -> Trainer(init, iterate)`.
 
 `iterate` is one whole PPO iteration under one `jax.jit`: a `lax.scan` rollout of the batched,
-auto-resetting environment, the normaliser update, GAE, then `num_epochs` x `num_minibatches`
-SGD steps as nested scans. The host loop (`loop.py`) only logs and checkpoints between calls.
+auto-resetting environment, GAE, then `num_epochs` x `num_minibatches`
+SGD steps as nested scans, then the normaliser update. The host loop (`loop.py`) only logs and checkpoints between calls.
 
 Data parallel: the environment batch is sharded over every local device (a 1-D mesh, axis
 "data"); parameters, optimiser state and the normaliser are replicated. Under `jit`, XLA inserts
@@ -69,13 +69,33 @@ class Transition(NamedTuple):
 
 
 def make_optimizer(config: PPOConfig, num_iterations: int) -> optax.GradientTransformation:
-    """Global-norm clipping then Adam, with the configured learning-rate schedule."""
+    """Global-norm clipping then Adam, with the configured learning-rate schedule; the step size
+    is an injected hyperparameter (`learning_rate`), so it is logged and "adaptive" can set it."""
     num_updates = max(num_iterations * config.num_epochs * config.num_minibatches, 1)
     if config.lr_schedule == "linear":
         lr = optax.linear_schedule(config.learning_rate, 0.0, num_updates)
     else:
         lr = config.learning_rate
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(lr, eps=1e-5))
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.inject_hyperparams(optax.adam)(lr, eps=1e-5))
+
+
+ADAPTIVE_LR_RANGE = (1e-6, 1e-2)
+
+
+def adapt_learning_rate(opt_state, approx_kl: jax.Array, config: PPOConfig):
+    """The "adaptive" schedule (rsl_rl's, from legged_gym): before each SGD step, the step size
+    shrinks by 1.5x when the minibatch's KL from the rollout policy exceeds twice `desired_kl`
+    and grows by 1.5x when it is under half, within `ADAPTIVE_LR_RANGE`."""
+    hyper = opt_state[1].hyperparams
+    lr = hyper["learning_rate"]
+    lr = jnp.where(approx_kl > 2.0 * config.desired_kl, lr / 1.5, jnp.where(approx_kl < 0.5 * config.desired_kl, lr * 1.5, lr))
+    hyper = hyper | {"learning_rate": jnp.clip(lr, *ADAPTIVE_LR_RANGE).astype(hyper["learning_rate"].dtype)}
+    return (opt_state[0], opt_state[1]._replace(hyperparams=hyper), *opt_state[2:])
+
+
+def learning_rate(opt_state) -> jax.Array:
+    """The optimiser's current step size."""
+    return opt_state[1].hyperparams["learning_rate"]
 
 
 def make_mesh(num_envs: int) -> Mesh:
@@ -150,6 +170,9 @@ def make_trainer(env, config: PPOConfig, num_iterations: int) -> Trainer:
     def sgd_step(carry, batch: losses.Batch):
         params, opt_state, norm = carry
         grads, metrics = jax.grad(losses.ppo_loss, has_aux=True)(params, norm, batch, networks, config)
+        if config.lr_schedule == "adaptive":
+            opt_state = adapt_learning_rate(opt_state, metrics["loss/approx_kl"], config)
+        metrics = metrics | {"policy/learning_rate": learning_rate(opt_state)}  # the mean over the iteration's steps is logged
         updates, opt_state = optimizer.update(grads, opt_state, params)
         return (optax.apply_updates(params, updates), opt_state, norm), metrics
 
@@ -161,7 +184,10 @@ def make_trainer(env, config: PPOConfig, num_iterations: int) -> Trainer:
     def iterate(ts: TrainState):
         key, k_roll, k_sgd = jax.random.split(ts.key, 3)
         (env_state, ep_ret, ep_len), tr = rollout(ts, k_roll)
-        norm = normalizer.update(ts.normalizer, tr.obs) if config.normalize_observations else ts.normalizer
+        # The update trains the policy that collected the rollout, normaliser included; the
+        # rollout's statistics are merged only afterwards, so a moving normaliser never shows
+        # up as a policy step (KL, clip fraction) nor trips the adaptive step size.
+        norm = ts.normalizer
         values = networks.value(ts.params, norm, tr.obs)
         bootstrap = networks.value(ts.params, norm, env_state.obs)
         reward = tr.reward * config.reward_scaling
@@ -172,7 +198,8 @@ def make_trainer(env, config: PPOConfig, num_iterations: int) -> Trainer:
         data = losses.Batch(flat(tr.obs), flat(tr.action), flat(tr.log_prob), flat(adv), flat(target))
         carry = (ts.params, ts.opt_state, norm)
         carry, loss_metrics = jax.lax.scan(lambda c, k: epoch(c, k, data), carry, jax.random.split(k_sgd, config.num_epochs))
-        params, opt_state, norm = carry
+        params, opt_state, _ = carry
+        norm = normalizer.update(norm, tr.obs) if config.normalize_observations else norm
         new = ts.replace(
             params=params, opt_state=opt_state, normalizer=norm, env_state=env_state, episode_return=ep_ret, episode_length=ep_len,
             key=key, iteration=ts.iteration + 1,

@@ -28,7 +28,7 @@ def test_cmu_batched_rollout_is_finite_and_tracks(cmu_env, cmu_rollout, num_envs
 def test_deepmimic_batched_rollout_is_finite(deepmimic_env, deepmimic_rollout, num_envs):
     states = deepmimic_rollout(jax.random.key(1), zero_actions(deepmimic_env, 6, num_envs))
     assert states.obs.shape == (6, num_envs, deepmimic_env.observation_size)
-    assert deepmimic_env.observation_size == deepmimic_env.action_size + 15 + 12 * 6
+    assert deepmimic_env.observation_size == 4 * deepmimic_env.action_size + 27 + 12 * 6  # drecon_pose
     assert bool(jnp.all(jnp.isfinite(states.obs)))
     assert float(states.reward[0].mean()) > 2.0
 

@@ -44,7 +44,9 @@ def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose):
     per_body = np.asarray(obs[15 : 15 + 12 * 6]).reshape(6, 12)
     np.testing.assert_allclose(per_body[:, 6:], 0.0, atol=1e-4)
     np.testing.assert_allclose(np.asarray(obs[6:9]), 0.0, atol=1e-4)  # COM velocity difference
-    assert obs.shape == (n_dof + 15 + 12 * 6,)
+    assert obs.shape == (4 * n_dof + 27 + 12 * 6,)  # drecon_pose: DReCon's, then the simulated pose
+    # Reference minus simulated hinge angles and COM, then the heading difference as (sin, cos).
+    np.testing.assert_allclose(np.asarray(obs[-(n_dof + 5) :]), [0.0] * (n_dof + 4) + [1.0], atol=1e-5)
 
 
 def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, reference_pose, cmu_env):

@@ -37,7 +37,7 @@ def uninterrupted(tmp_path_factory):
 def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
     config = tiny_config(iterations=4)
 
-    def crash_after_third(steps, metrics):
+    def crash_after_third(steps, metrics, state):
         if steps == 3 * BATCH:
             raise Interrupt
 
@@ -67,7 +67,7 @@ def test_checkpoint_contents_and_keep(uninterrupted):
     assert step == 4 * BATCH
     assert from_dict(TrainConfig, config) == tiny_config(iterations=4)
     env, rig, motions = env_from_character(character, from_dict(TrainConfig, config))
-    assert env.observation_size == character["observation_size"] == 129
+    assert env.observation_size == character["observation_size"] == 4 * 42 + 27 + 12 * 6
     assert env.action_size == character["action_size"] == 42
     assert character["observation_layout"][-1]["name"] == "previous_smoothed_actions"
     assert len(motions) == 1 and motions[0].translations.shape[0] == 994
@@ -129,3 +129,20 @@ def test_existing_checkpoints_without_resume_are_not_overwritten(uninterrupted, 
 def test_no_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(CheckpointError, match="no checkpoint"):
         Checkpointer(tmp_path / "empty").restore_metadata()
+
+
+def test_time_budget_stops_a_run_and_resuming_continues_it(uninterrupted, tmp_path):
+    # A budget already spent by the first iteration's setup and compilation: one iteration, then
+    # the final checkpoint; resumed with the same budget, nothing is left to do.
+    config = tiny_config(iterations=4, time_budget_minutes=1e-4)
+    first = train(config, tmp_path)
+    assert first.env_steps == BATCH and Checkpointer(tmp_path / "checkpoints").all_steps() == [BATCH]
+    spent = Checkpointer(tmp_path / "checkpoints").restore_progress()["train_seconds"]
+    assert spent >= 60 * 1e-4
+    assert train(config, tmp_path).env_steps == BATCH
+    # A larger budget resumes where it stopped and finishes as the uninterrupted run did.
+    longer = dataclasses.replace(config, experiment=dataclasses.replace(config.experiment, time_budget_minutes=60.0))
+    result = train(longer, tmp_path)
+    assert result.env_steps == 4 * BATCH
+    assert Checkpointer(tmp_path / "checkpoints").restore_progress()["train_seconds"] > spent
+    assert all(np.array_equal(a, b) for a, b in zip(leaves(result.state.params), leaves(uninterrupted.state.params)))

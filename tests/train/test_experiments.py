@@ -27,9 +27,27 @@ DEFAULTS = {
 }
 
 
+def load_group(path):
+    """A group file's keys ({} for a file of comments only)."""
+    return yaml.safe_load(path.read_text()) or {}
+
+
 @pytest.mark.parametrize("name", sorted(DEFAULTS))
-def test_default_yaml_mirrors_the_dataclass(name):
-    assert yaml.safe_load((CONFIGS / name).read_text()) == to_dict(DEFAULTS[name])
+def test_default_yaml_restates_nothing(name):
+    # The dataclass is the one place defaults live; a default group file may only pin a value
+    # it already has (the rig's null path), never restate or change the rest.
+    data = load_group(CONFIGS / name)
+    assert from_dict(type(DEFAULTS[name]), data) == DEFAULTS[name]
+    assert len(data) <= 1
+
+
+def test_presets_hold_only_what_they_change():
+    sections = {"ragdoll": RagdollConfig, "env": EnvConfig, "ppo": PPOConfig, "experiment": ExperimentConfig}
+    for section, cls in sections.items():
+        defaults = to_dict(cls())
+        for f in sorted((CONFIGS / section).glob("*.yaml")):
+            same = [k for k, v in load_group(f).items() if defaults[k] == v]
+            assert not same, f"{f} restates defaults: {same}"
 
 
 def test_every_group_file_is_a_valid_config():
@@ -38,7 +56,7 @@ def test_every_group_file_is_a_valid_config():
         files = sorted((CONFIGS / section).glob("*.yaml"))
         assert files, section
         for f in files:
-            from_dict(cls, yaml.safe_load(f.read_text()), where=str(f))
+            from_dict(cls, load_group(f), where=str(f))
 
 
 def compose(overrides):
@@ -57,9 +75,9 @@ def compose(overrides):
 
 def test_compose_defaults_and_overrides():
     assert compose([]) == TrainConfig()
-    config = compose(["ppo=small", "env=drecon_residual", "ppo.learning_rate=1e-4", "rig.motions=[a.bvh]"])
-    assert config.ppo.num_envs == 64 and config.ppo.learning_rate == 1e-4
-    assert config.env.motor == "residual"
+    config = compose(["ppo=small", "env=drecon_paper", "ppo.learning_rate=3e-4", "rig.motions=[a.bvh]"])
+    assert config.ppo.num_envs == 64 and config.ppo.learning_rate == 3e-4
+    assert config.env.motor == "absolute" and config.env.observation == "drecon" and config.env.max_head_distance == 1.0
     assert config.rig.motions == ("a.bvh",)
 
 

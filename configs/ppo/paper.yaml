@@ -1,0 +1,8 @@
+# PPO as the paper's ML-Agents set it, for comparison with the default recipe.
+learning_rate: 0.0001
+lr_schedule: linear
+gamma: 0.99
+entropy_cost: 0.009
+policy_hidden: [512, 512]
+value_hidden: [512, 512]
+init_log_std: 0.0
