@@ -1,5 +1,4 @@
-# PPO as the paper's ML-Agents set it, for comparison with the default recipe.
-learning_rate: 0.0001
+# PPO as the paper's ML-Agents set it (its learning rate, 1e-4, is also the default's initial one).
 lr_schedule: linear
 gamma: 0.99
 entropy_cost: 0.009

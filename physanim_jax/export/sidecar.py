@@ -17,6 +17,13 @@ MOTOR_FORMULAS = {
 }
 
 
+SERVO_FORMULAS = {
+    False: "torque = clip(kp * (target - q) - kd * qdot, -force_limit, force_limit) (MuJoCo's position actuator)",
+    True: "torque = clip(kp * (target - q) + kd * (qdot_reference - qdot), -force_limit, force_limit)"
+    " (MuJoCo's position actuator with ctrl = target + kd / kp * qdot_reference)",
+}
+
+
 def _list(a) -> list:
     return [float(x) for x in a]
 
@@ -88,6 +95,7 @@ def make_sidecar(
             "motor": env.motor,
             "residual_scale": env.residual_scale,
             "targets": MOTOR_FORMULAS[env.motor],
+            "servo": SERVO_FORMULAS[env.velocity_feedforward],
             "layout": actions,
         },
         "ragdoll": {

@@ -71,11 +71,13 @@ def test_previous_actions_slice_is_action_sized(exported, policy):
     _, side, _, _ = exported
     (prev,) = [r for r in side["observation"]["layout"] if r["name"] == "previous_smoothed_actions"]
     assert prev["size"] == policy.character["action_size"]
-    assert prev["start"] + prev["size"] == side["observation"]["size"]
+    # DReCon's part ends with the previous actions; the default observation's pose terms follow.
+    starts = {r["name"]: r["start"] for r in side["observation"]["layout"]}
+    assert prev["start"] + prev["size"] == starts["simulated_root_up"]
 
 
 def test_observation_layout_matches_the_real_observation(exported, env, env_obs):
-    """The slices mean what they say: the last slice is the previous action the env reset to,
+    """The slices mean what they say: the previous-actions slice is the action the env reset to,
     and the velocity difference is kinematic minus simulated."""
     import jax
 

@@ -104,3 +104,17 @@ def test_offset_moves_and_turns_the_root_only(deepmimic):
     np.testing.assert_allclose(v1[:2], [-v0[1], v0[0]], atol=1e-5)
     np.testing.assert_allclose(v1[3:], v0[3:])
     assert abs(float(jnp.linalg.norm(q1[3:7])) - 1.0) < 1e-5
+
+
+def test_grounding_puts_the_stance_soles_on_the_floor(deepmimic):
+    from physanim_jax.kinematic.clips import GROUND_PERCENTILE, ground_offset, sole_heights
+
+    ragdoll, motions, lib = deepmimic
+    grounded = make_clip_library(ragdoll, motions, DT, ground=True)
+    raw = np.asarray(lib.qpos[0], np.float64)
+    shift = ground_offset(ragdoll, raw)
+    assert shift > 0.005  # the walk's stance soles sink about a centimetre into the floor as imported
+    np.testing.assert_allclose(np.asarray(grounded.qpos[0, :, 2]) - raw[:, 2], shift, atol=1e-6)
+    soles = sole_heights(ragdoll, np.asarray(grounded.qpos[0], np.float64))
+    assert abs(np.percentile(soles, GROUND_PERCENTILE)) < 1e-5
+    np.testing.assert_array_equal(np.asarray(grounded.qpos[0, :, 3:]), np.asarray(lib.qpos[0, :, 3:]))  # only heights move

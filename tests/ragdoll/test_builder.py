@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from physanim_jax.ragdoll import builder
+from physanim_jax.ragdoll import RagdollConfig, build_ragdoll, builder
 from physanim_jax.ragdoll.mapping import motion_to_qpos
 from physanim_jax.rig import quat
 
@@ -207,6 +207,19 @@ def test_horizontal_colliders_survive_unmerged_helpers(cmu):
 # --- mass ----------------------------------------------------------------------------------------
 
 
+def test_feet_from_stance_lie_flat_in_the_stance_pose(cmu):
+    """With `feet_from_stance`, each foot box's sole faces the stance up axis (not the rest pose's)."""
+    rd = cmu.build(feet_from_stance=True)
+    up = builder.stance_up(cmu.rig, rd.topology, cmu.motions)
+    assert set(up) == {b for b, p in enumerate(rd.topology.part) if p == "foot"}
+    for b, axis in up.items():
+        j = rd.topology.kept[b]
+        sole_normal = quat.rotate(quat.mul(rd.topology.rest_rot[j], rd.colliders[b].quat), np.array([0.0, 0.0, 1.0]))
+        np.testing.assert_allclose(sole_normal, axis, atol=1e-9)
+    flat = cmu.ragdoll.colliders[cmu.body("LeftAnkle")]
+    assert not np.allclose(rd.colliders[cmu.body("LeftAnkle")].quat, flat.quat)  # the CMU T-pose foot is not its stance
+
+
 def test_collider_volume_formulas():
     cap = builder.Collider("capsule", np.zeros(3), quat.IDENTITY, np.array([0.1, 0.3, 0.0]))
     sph = builder.Collider("sphere", np.zeros(3), quat.IDENTITY, np.array([0.1, 0.0, 0.0]))
@@ -344,14 +357,18 @@ def test_gain_ratio_and_force_limits(character):
     cap = cfg.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.height
     assert np.all(rd.force_limit > 0) and np.all(rd.force_limit <= cap * (1 + 1e-12))
     np.testing.assert_allclose(rd.force_limit, np.minimum(rd.kp * cfg.max_torque_angle, cap), rtol=1e-12)
-    assert np.any(rd.force_limit < cap)
+
+
+def cfg_cap(rd):
+    return rd.config.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.height
 
 
 def test_gains_scale_with_omega_and_zeta(cmu):
-    base = cmu.ragdoll
-    soft = cmu.build(omega=20.0, zeta=0.5)
+    base = cmu.build(min_stiffness_fraction=0.0)  # the stiffness floor does not scale with omega
+    soft = cmu.build(omega=20.0, zeta=0.5, min_stiffness_fraction=0.0)
     np.testing.assert_allclose(soft.kp, base.kp * 0.25, rtol=1e-9)
     np.testing.assert_allclose(soft.kd, base.kd * 0.25, rtol=1e-9)
+    assert np.any(base.force_limit < cfg_cap(base))  # the paper's rule leaves weak hinges under the cap
     capped = cmu.build(torque_cap_fraction=0.01)
     cap = 0.01 * capped.total_mass * 9.81 * capped.topology.height
     np.testing.assert_allclose(capped.force_limit, cap, rtol=1e-12)
@@ -368,8 +385,20 @@ def test_gain_inertia_is_the_subtree_inertia_about_the_axis(character):
     full = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, data, full)
     inertia = np.diag(full)[rd.dof_adr] - m.dof_armature[rd.dof_adr]
-    expected = rd.config.omega**2 * np.maximum(inertia, rd.config.min_inertia)
+    cfg = rd.config
+    floor = cfg.min_stiffness_fraction * rd.total_mass * 9.81 * data.subtree_com[rd.body_ids[0], 2]
+    expected = np.maximum(cfg.omega**2 * np.maximum(inertia, cfg.min_inertia), floor)
     np.testing.assert_allclose(rd.kp, expected, rtol=1e-6)
+    assert np.isclose(rd.kp.min(), floor, rtol=1e-6)  # distal hinges (ankles, wrists) sit on the floor
+
+
+def test_stiffness_floor_scales_with_the_character(cmu):
+    """M g h_COM: the stiffness that holds the body upright about an ankle; 0 is the paper's rule."""
+    paper = cmu.build(min_stiffness_fraction=0.0)
+    assert paper.kp.min() == pytest.approx(paper.config.omega**2 * paper.config.min_inertia)
+    heavy = build_ragdoll(cmu.rig, cmu.motions, RagdollConfig(density=2000.0))
+    assert heavy.kp.min() == pytest.approx(2.0 * cmu.ragdoll.kp.min(), rel=1e-6)
+    assert cmu.ragdoll.kp.min() > 250.0  # the issue's 160 N m/rad ankles could not stand
 
 
 def test_actuators_drive_their_hinges(character):

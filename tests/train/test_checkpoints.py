@@ -69,7 +69,7 @@ def test_checkpoint_contents_and_keep(uninterrupted):
     env, rig, motions = env_from_character(character, from_dict(TrainConfig, config))
     assert env.observation_size == character["observation_size"] == 4 * 42 + 27 + 12 * 6
     assert env.action_size == character["action_size"] == 42
-    assert character["observation_layout"][-1]["name"] == "previous_smoothed_actions"
+    assert "previous_smoothed_actions" in [row["name"] for row in character["observation_layout"]]
     assert len(motions) == 1 and motions[0].translations.shape[0] == 994
     assert json.loads((uninterrupted.run_dir / "config.json").read_text()) == config
 

@@ -40,7 +40,7 @@ def _tuple_fields(obj, where=""):
 def test_to_dict_is_plain():
     d = to_dict(TrainConfig())
     assert set(d) == {"rig", "ragdoll", "env", "ppo", "experiment"}
-    assert d["ppo"]["policy_hidden"] == [512, 512]
+    assert d["ppo"]["policy_hidden"] == [256, 256]
     assert d["env"]["reward_config"]["pos_scale"] == 7.37
     assert d["rig"] == {"path": None, "motions": [], "scale": None}
     assert isinstance(d["ragdoll"]["prune"], list)
@@ -164,14 +164,21 @@ def _yaml(path: Path) -> dict:
     return OmegaConf.to_container(OmegaConf.load(path), resolve=False)
 
 
-def test_default_yaml_groups_mirror_dataclass_defaults():
-    """train.yaml's default option of each group holds the dataclass's defaults, key for key."""
+def test_default_yaml_groups_restate_nothing():
+    """train.yaml's default option of each group changes nothing: the dataclass is the one place
+    defaults live (a default file may only pin a value it already has, the rig's null path)."""
     chosen = {k: v for entry in _yaml(CONFIGS / "train.yaml")["defaults"] if isinstance(entry, dict) for k, v in entry.items()}
     assert set(chosen) == set(SECTIONS)
     for group, cls in SECTIONS.items():
         data = _yaml(CONFIGS / group / f"{chosen[group]}.yaml")
-        assert data == to_dict(cls()), group
-        assert from_dict(cls, data, group) == cls()
+        assert from_dict(cls, data, group) == cls() and len(data) <= 1, group
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*/*.yaml")), ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_presets_hold_only_what_they_change(path):
+    defaults = to_dict(SECTIONS[path.parent.name]())
+    same = [k for k, v in _yaml(path).items() if defaults[k] == v and path.stem != "cmu_walk"]
+    assert not same, f"{path} restates defaults: {same}"
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*/*.yaml")), ids=lambda p: f"{p.parent.name}/{p.stem}")

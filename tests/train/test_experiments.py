@@ -1,4 +1,4 @@
-"""The Hydra experiments: configs/ mirrors the typed configs, composes into a `TrainConfig`,
+"""The Hydra experiments: configs/ composes into a `TrainConfig`,
 and a two-job multirun trains two runs, each in its own folder; `physanim plot` draws one."""
 
 from __future__ import annotations
@@ -12,51 +12,10 @@ from conftest import ROOT, subprocess_env
 
 from physanim_jax.checkpoints import Checkpointer
 from physanim_jax.cli import main
-from physanim_jax.env import EnvConfig
-from physanim_jax.ragdoll import RagdollConfig
-from physanim_jax.train.config import ExperimentConfig, PPOConfig, RigSource, TrainConfig, from_dict, to_dict
+from physanim_jax.train.config import PPOConfig, TrainConfig, from_dict
 from physanim_jax.train.metrics import read_metrics
 
 CONFIGS = ROOT / "configs"
-DEFAULTS = {
-    "rig/cmu_walk.yaml": RigSource(),
-    "ragdoll/default.yaml": RagdollConfig(),
-    "env/drecon.yaml": EnvConfig(),
-    "ppo/default.yaml": PPOConfig(),
-    "experiment/default.yaml": ExperimentConfig(),
-}
-
-
-def load_group(path):
-    """A group file's keys ({} for a file of comments only)."""
-    return yaml.safe_load(path.read_text()) or {}
-
-
-@pytest.mark.parametrize("name", sorted(DEFAULTS))
-def test_default_yaml_restates_nothing(name):
-    # The dataclass is the one place defaults live; a default group file may only pin a value
-    # it already has (the rig's null path), never restate or change the rest.
-    data = load_group(CONFIGS / name)
-    assert from_dict(type(DEFAULTS[name]), data) == DEFAULTS[name]
-    assert len(data) <= 1
-
-
-def test_presets_hold_only_what_they_change():
-    sections = {"ragdoll": RagdollConfig, "env": EnvConfig, "ppo": PPOConfig, "experiment": ExperimentConfig}
-    for section, cls in sections.items():
-        defaults = to_dict(cls())
-        for f in sorted((CONFIGS / section).glob("*.yaml")):
-            same = [k for k, v in load_group(f).items() if defaults[k] == v]
-            assert not same, f"{f} restates defaults: {same}"
-
-
-def test_every_group_file_is_a_valid_config():
-    sections = {"rig": RigSource, "ragdoll": RagdollConfig, "env": EnvConfig, "ppo": PPOConfig, "experiment": ExperimentConfig}
-    for section, cls in sections.items():
-        files = sorted((CONFIGS / section).glob("*.yaml"))
-        assert files, section
-        for f in files:
-            from_dict(cls, load_group(f), where=str(f))
 
 
 def compose(overrides):

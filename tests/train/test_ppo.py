@@ -23,7 +23,8 @@ from physanim_jax.train.networks import make_policy
 from physanim_jax.train.ppo import make_trainer
 
 POINT_PPO = PPOConfig(
-    num_envs=32, unroll_length=16, num_minibatches=4, policy_hidden=(32, 32), value_hidden=(32, 32), learning_rate=3e-3, entropy_cost=0.0
+    num_envs=32, unroll_length=16, num_minibatches=4, policy_hidden=(32, 32), value_hidden=(32, 32), learning_rate=3e-3, entropy_cost=0.0,
+    lr_schedule="linear", gamma=0.99, init_log_std=-0.5,
 )
 
 
@@ -130,3 +131,17 @@ def test_data_parallel_over_two_devices_matches_one(point_trainer):
     # Same program, same keys; only the order of the cross-device sums differs.
     for a, b in zip(out[1]["params"], out[2]["params"], strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-5)
+
+
+def test_adaptive_step_size_follows_the_kl():
+    import jax.numpy as jnp
+
+    from physanim_jax.train.ppo import ADAPTIVE_LR_RANGE, adapt_learning_rate, learning_rate, make_optimizer
+
+    config = PPOConfig(lr_schedule="adaptive", learning_rate=1e-4, desired_kl=0.02)
+    state = make_optimizer(config, 10).init({"w": jnp.zeros(3)})
+    lr = lambda kl, s=state: float(learning_rate(adapt_learning_rate(s, jnp.float32(kl), config)))  # noqa: E731
+    assert lr(0.05) == pytest.approx(1e-4 / 1.5) and lr(0.005) == pytest.approx(1.5e-4) and lr(0.02) == pytest.approx(1e-4)
+    for _ in range(40):
+        state = adapt_learning_rate(state, jnp.float32(1.0), config)
+    assert float(learning_rate(state)) == pytest.approx(ADAPTIVE_LR_RANGE[0])
