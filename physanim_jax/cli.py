@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import sys
 
 from physanim_jax.assets import DEFAULT_CHARACTER
@@ -223,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
 
         return train_main(argv[1:])
     args = make_parser().parse_args(argv)
+    # orbax's read-only checkpoint notices (absl WARNINGs) are not the user's business.
+    logging.getLogger("absl").setLevel(logging.ERROR)
     try:
         return args.func(args)
     except (RigImportError, CheckpointError, OSError, ValueError, RuntimeError) as e:

@@ -25,7 +25,7 @@ def trained_result(tmp_path_factory):
 
     from physanim_jax.train.loop import train
 
-    return train(tiny_config(iterations=2, checkpoint_every=1), tmp_path_factory.mktemp("trained_run"))
+    return train(tiny_config(iterations=2, checkpoint_every=1, eval_starts=2), tmp_path_factory.mktemp("trained_run"))
 
 
 @pytest.fixture(scope="session")

@@ -24,6 +24,9 @@ def tiny_config(iterations: int = 4, checkpoint_every: int = 2, **experiment) ->
         progress=False,
         tensorboard=False,
         plot=False,
+        # The checkpoint evaluation is tested on the shared run (tests/conftest.py); elsewhere it
+        # would only add compilations.
+        eval_starts=experiment.pop("eval_starts", 0),
         eval_horizon_seconds=experiment.pop("eval_horizon_seconds", 0.5),
         **experiment,
     )

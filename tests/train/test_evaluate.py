@@ -72,7 +72,7 @@ def test_starts_are_evenly_spaced_from_the_clip_start(env):
 
 
 def test_exact_replay_scores_zero_error_and_counts_the_clip_end_as_survival(env):
-    # The bundled clip lasts about 8 s: every start but the first ends before the 10 s horizon.
+    # The bundled clip lasts about 8 s: every start ends before the 10 s horizon.
     evaluate = make_tracking_evaluator(env, EvalConfig(starts=4, horizon_seconds=10.0), step=replay(env))
     row = evaluate(zero_actor(env.action_size), None)[env.clip_names[0]]
     assert row["survival"] == 1.0
