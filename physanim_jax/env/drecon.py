@@ -87,7 +87,6 @@ class DReConEnv:
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
-        self.dof_adr = jnp.asarray(ragdoll.dof_adr, jnp.int32)
         self.feedforward_gain = jnp.asarray(ragdoll.kd / ragdoll.kp, jnp.float32)
         self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
         self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
@@ -162,7 +161,7 @@ class DReConEnv:
         if cfg.velocity_feedforward:
             # MuJoCo's servo is kp (ctrl - q) - kd qdot: shifting ctrl by (kd / kp) qdot_ref makes
             # it kp (target - q) + kd (qdot_ref - qdot), damping relative to the reference's motion.
-            ctrl = ctrl + self.feedforward_gain * ref_qvel[self.dof_adr]
+            ctrl = ctrl + self.feedforward_gain * ref_qvel[self.tables.dof_adr]
         xfrc = None if push is None else jnp.zeros((self.model.nbody, 6), jnp.float32).at[self.push_body, :3].set(push)
         physics, kin = self.physics.step(state.physics, ctrl, xfrc)
         # Non-finite before or after: the C engine resets a diverged simulation itself, so a NaN
