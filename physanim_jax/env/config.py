@@ -28,7 +28,7 @@ class EnvConfig:
     """How the simulated ragdoll is driven, observed, rewarded and ended."""
 
     physics_dt: float = 1.0 / 120.0
-    """Physics timestep (s); overrides the ragdoll model's."""
+    """Physics timestep (s); overrides the ragdoll model's, and may not be coarser (`RagdollConfig.timestep`)."""
     substeps: int = 4
     """Physics steps per control step: control runs at 1 / (physics_dt * substeps) (30 Hz)."""
     physics: str = "auto"

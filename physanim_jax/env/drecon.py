@@ -76,6 +76,11 @@ class DReConEnv:
         config: EnvConfig = EnvConfig(),
         controller: Callable[[ClipLibrary], KinematicController] = make_clip_playback,
     ):
+        if config.physics_dt > ragdoll.config.timestep * (1 + 1e-9):
+            raise ValueError(
+                f"env.physics_dt {config.physics_dt:.6g} s is coarser than the ragdoll's timestep "
+                f"{ragdoll.config.timestep:.6g} s, which its servo armature is sized for; set ragdoll.timestep too"
+            )
         self.ragdoll = ragdoll
         self.config = config
         self.model = with_timestep(ragdoll.model, config.physics_dt)

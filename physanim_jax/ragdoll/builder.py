@@ -342,6 +342,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
         force.append(min(kp[-1] * config.max_torque_angle, torque_cap))
     for (b, a), p, d, f in zip(hinge_rows, kp, kd, force):
         name = hinge_name(names[b], a)
+        spec.joint(name).armature = max(config.armature, p * (config.timestep / config.max_servo_omega_dt) ** 2)
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=p, kv=d)
         act.ctrlrange = [rom.lower[b, a], rom.upper[b, a]]

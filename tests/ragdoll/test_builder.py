@@ -401,6 +401,50 @@ def test_stiffness_floor_scales_with_the_character(cmu):
     assert cmu.ragdoll.kp.min() > 250.0  # the issue's 160 N m/rad ankles could not stand
 
 
+def _diverged_rollouts(rd, rollouts: int = 6, steps: int = 240) -> int:
+    """Rollouts (of `rollouts`) in which MuJoCo flags an unstable acceleration while every servo
+    jumps to a random target across its whole range every 4 steps (a policy exploring)."""
+    m = rd.model
+    data = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    diverged = 0
+    for _ in range(rollouts):
+        mujoco.mj_resetData(m, data)
+        data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
+        for t in range(steps):
+            if t % 4 == 0:
+                data.ctrl[:] = rng.uniform(rd.lower, rd.upper)
+            mujoco.mj_step(m, data)
+            if data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+                diverged += 1
+                break
+    return diverged
+
+
+def test_servo_armature_bounds_every_servo_frequency(character):
+    """armature >= kp (dt / max_servo_omega_dt)^2 on every hinge, so random full-range targets
+    never blow the simulation up at the ragdoll's timestep."""
+    rd = character.ragdoll
+    cfg = rd.config
+    armature = rd.model.dof_armature[rd.dof_adr]
+    np.testing.assert_allclose(armature, np.maximum(cfg.armature, rd.kp * (cfg.timestep / cfg.max_servo_omega_dt) ** 2), rtol=1e-9)
+    assert rd.model.opt.timestep == cfg.timestep
+    assert _diverged_rollouts(rd) == 0
+
+
+def test_without_servo_armature_light_bodies_diverge(cmu):
+    """The rule is what holds the CMU walk together: with the armature floor alone, the same
+    random targets blow it up (light clavicle, hip-joint and toe bodies between stiff servos)."""
+    assert _diverged_rollouts(cmu.build(max_servo_omega_dt=1e6)) >= 3
+
+
+def test_env_refuses_a_coarser_timestep_than_the_ragdolls(cmu):
+    from physanim_jax.env import DReConEnv, EnvConfig
+
+    with pytest.raises(ValueError, match="coarser than the ragdoll's timestep"):
+        DReConEnv(cmu.ragdoll, cmu.motions, EnvConfig(physics_dt=1.0 / 60.0))
+
+
 def test_actuators_drive_their_hinges(character):
     rd = character.ragdoll
     m = rd.model
@@ -439,7 +483,7 @@ def test_mjcf_text_compiles_to_the_same_model(character):
     np.testing.assert_allclose(m2.jnt_range, m.jnt_range, atol=1e-5)
     np.testing.assert_allclose(m2.actuator_gainprm[:, 0], m.actuator_gainprm[:, 0], rtol=1e-4)
     np.testing.assert_allclose(m2.body_pos, m.body_pos, atol=1e-5)
-    assert m2.opt.timestep == m.opt.timestep and m2.opt.integrator == m.opt.integrator
+    assert m2.opt.timestep == pytest.approx(m.opt.timestep, rel=1e-5) and m2.opt.integrator == m.opt.integrator
 
 
 # --- simulation ----------------------------------------------------------------------------------
