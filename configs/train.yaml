@@ -26,3 +26,5 @@ hydra:
     loggers:
       absl:   # orbax's per-save INFO lines
         level: WARNING
+      jax:    # "Unable to initialize backend 'tpu'" on every machine without one
+        level: WARNING

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import logging
 import sys
+from pathlib import Path
 
 from physanim_jax.assets import DEFAULT_CHARACTER
 
@@ -100,17 +101,22 @@ def _evaluate(args: argparse.Namespace) -> int:
     from physanim_jax.io import atomic_write_text
     from physanim_jax.target.play import load_motions_for
     from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, policy_actor, zero_actor
+    from physanim_jax.train.metrics import EngineLog
 
     config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=args.push)
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
     env = DReConEnv(policy.ragdoll, motions, policy.config.env)
     evaluate = make_tracking_evaluator(env, config)
-    if args.policy == "zero":
-        clips = evaluate(zero_actor(env.action_size), None, seed=args.seed)
-    else:
-        clips = evaluate(policy_actor(policy.networks), (policy.params, policy.normalizer), seed=args.seed)
+    # A diverged episode counts as a fall; MuJoCo's warning about it goes beside the figures.
+    with EngineLog(Path(args.out).resolve().parent) as engine:
+        if args.policy == "zero":
+            clips = evaluate(zero_actor(env.action_size), None, seed=args.seed)
+        else:
+            clips = evaluate(policy_actor(policy.networks), (policy.params, policy.normalizer), seed=args.seed)
     print(format_table(clips))
+    if engine.count:
+        print(f"{engine.count} MuJoCo warning(s) in {engine.path}")
     result = {"run": str(policy.path.parent.parent), "step": policy.step, "policy": args.policy, "config": dataclasses.asdict(config), "clips": clips}
     atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
     print(f"Wrote {args.out}")

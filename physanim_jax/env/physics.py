@@ -9,6 +9,10 @@ A backend is a `Physics` of pure functions over its own per-environment state py
                                                   kinematics at the new state
   kinematics(state) -> Kinematics             kinematics at the state's qpos/qvel
   qpos(state), qvel(state)
+  diverged(state) -> bool                     whether the step that made `state` went unstable
+                                                  (MuJoCo's criterion: NaN, Inf or |x| > 1e10 in
+                                                  qpos, qvel or qacc); the state is then garbage
+                                                  and the env ends the episode
 Batching is the caller's `jax.vmap`; both backends compose with `jax.jit` and `jax.vmap`.
 
 Backends:
@@ -17,7 +21,9 @@ Backends:
 - "mujoco": MuJoCo's C engine through `mujoco.batch.Batch` (a thread pool over many
   simulations, bit-identical at any thread count), called with `jax.pure_callback` once per
   batched step (never once per env). The state is `CState` (MuJoCo's integration state, in
-  float32 between calls). Host CPU only, single host: about 10x MJX on a CPU.
+  float32 between calls). Host CPU only, single host: about 10x MJX on a CPU. The engine's
+  auto-reset is off: a diverged simulation keeps its bad state, and its warning counters say so,
+  instead of coming back silently in the model's rest pose.
 """
 
 from __future__ import annotations
@@ -25,13 +31,35 @@ from __future__ import annotations
 import copy
 import os
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+if TYPE_CHECKING:
+    from mujoco import mjx
+
+MAX_VALUE = 1e10
+"""MuJoCo's mjMAXVAL: a state or acceleration entry beyond it (or NaN, Inf) is a divergence."""
+_DIVERGENCE_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)]
+
+
+def _import_mjx():
+    """`mujoco.mjx`, imported on first use: its import prints two lines about the optional Warp
+    backend, which this package never uses, so they are swallowed."""
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx
+
+
+def is_bad(*arrays: jax.Array) -> jax.Array:
+    """Whether any entry is NaN, Inf or beyond `MAX_VALUE` (MuJoCo's mju_isBad)."""
+    return jnp.any(jnp.stack([~jnp.all(jnp.abs(a) <= MAX_VALUE) for a in arrays]))
 
 
 class Kinematics(NamedTuple):
@@ -59,6 +87,7 @@ class Physics(NamedTuple):
     kinematics: Callable[[Any], Kinematics]
     qpos: Callable[[Any], jax.Array]
     qvel: Callable[[Any], jax.Array]
+    diverged: Callable[[Any], jax.Array]
 
 
 def with_timestep(model: mujoco.MjModel, dt: float) -> mujoco.MjModel:
@@ -80,12 +109,14 @@ def default_backend() -> str:
 
 def mjx_kinematics(model: mjx.Model, data: mjx.Data) -> Kinematics:
     """Kinematics of an `mjx.Data` at its current qpos/qvel."""
+    mjx = _import_mjx()
     data = mjx.com_vel(model, mjx.com_pos(model, mjx.kinematics(model, data)))
     return Kinematics(data.qpos, data.qvel, data.xpos, data.xmat, data.xipos, data.cvel, data.subtree_com)
 
 
 def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
     """MuJoCo XLA: the state is an `mjx.Data`."""
+    mjx = _import_mjx()
     mx = mjx.put_model(model)
     template = mjx.make_data(mx)
 
@@ -97,7 +128,14 @@ def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
         data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data.replace(ctrl=ctrl, xfrc_applied=xfrc))
         return data, mjx_kinematics(mx, data)
 
-    return Physics(init=init, step=step, kinematics=lambda d: mjx_kinematics(mx, d), qpos=lambda d: d.qpos, qvel=lambda d: d.qvel)
+    return Physics(
+        init=init,
+        step=step,
+        kinematics=lambda d: mjx_kinematics(mx, d),
+        qpos=lambda d: d.qpos,
+        qvel=lambda d: d.qvel,
+        diverged=lambda d: is_bad(d.qpos, d.qvel, d.qacc),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -106,15 +144,17 @@ def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
 
 
 class CState(NamedTuple):
-    """One simulation's integration state for the C backend (float32 between calls)."""
+    """One simulation's integration state for the C backend (float32 between calls), and whether
+    the call that made it raised one of MuJoCo's divergence warnings (1.0) or not (0.0)."""
 
     qpos: jax.Array
     qvel: jax.Array
     act: jax.Array
     qacc_warmstart: jax.Array
+    diverged: jax.Array
 
 
-_STATE_FIELDS = CState._fields
+_STATE_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart")
 _KIN_FIELDS = ("xpos", "xmat", "xipos", "cvel", "subtree_com")
 
 
@@ -155,6 +195,7 @@ def _shapes(model: mujoco.MjModel) -> dict[str, tuple[int, ...]]:
         "xipos": (nb, 3),
         "cvel": (nb, 6),
         "subtree_com": (nb, 3),
+        "diverged": (),
     }
 
 
@@ -169,11 +210,18 @@ def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | 
         b.bind(name)[:] = np.reshape(state[name], (n,) + shapes[name])
     if ctrl is None:
         b.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)
+        diverged = np.zeros(n, bool)
     else:
         b.bind("ctrl")[:] = np.reshape(ctrl, (n, pool.model.nu))
         b.bind("xfrc_applied")[:] = 0.0 if xfrc is None else np.reshape(xfrc, (n, pool.model.nbody, 6))
+        # Each slot's warning counters ([nsim, mjNWARNING, (lastinfo, number)]) persist across
+        # calls (and states), so they are cleared to count this call's alone.
+        b.warning[:] = 0
         b.step(nstep=substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
-    return {name: np.asarray(b.bind(name), np.float32).reshape(lead + shape) for name, shape in shapes.items()}
+        diverged = np.any(b.warning[:, _DIVERGENCE_WARNINGS, 1] > 0, axis=1)
+    out = {name: np.asarray(b.bind(name), np.float32).reshape(lead + shapes[name]) for name in shapes if name != "diverged"}
+    # A float32 overflow of a huge but finite float64 is a divergence too.
+    return out | {"diverged": (diverged.reshape(lead) | ~np.isfinite(out["qpos"]).all(-1) | ~np.isfinite(out["qvel"]).all(-1)).astype(np.float32)}
 
 
 def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | None = None) -> Physics:
@@ -181,6 +229,8 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
 
     nthread: worker threads of the simulation pool; None or 0 uses every core.
     """
+    model = copy.deepcopy(model)
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
     pool = _BatchPool(model, nthread or os.cpu_count() or 1)
     f32 = jnp.float32
     result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in pool.shapes.items()}
@@ -196,7 +246,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
         # with the leading batch axes; unbatched it sees one simulation.
         operands = tuple(a for a in (args, ctrl, xfrc) if a is not None)
         out = jax.pure_callback(host, result, *operands, vmap_method="broadcast_all")
-        new = CState(**{k: out[k] for k in _STATE_FIELDS})
+        new = CState(**{k: out[k] for k in (*_STATE_FIELDS, "diverged")})
         return new, Kinematics(new.qpos, new.qvel, *(out[k] for k in _KIN_FIELDS))
 
     def init(qpos, qvel):
@@ -205,6 +255,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
             qvel=jnp.asarray(qvel, f32),
             act=jnp.zeros(model.na, f32),
             qacc_warmstart=jnp.zeros(model.nv, f32),
+            diverged=jnp.zeros((), f32),
         )
 
     return Physics(
@@ -213,6 +264,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
         kinematics=lambda state: call(state, None)[1],
         qpos=lambda s: s.qpos,
         qvel=lambda s: s.qvel,
+        diverged=lambda s: s.diverged > 0,
     )
 
 

@@ -11,8 +11,9 @@ import jax.numpy as jnp
 
 
 def drecon_termination(head_distance: jax.Array, finite: jax.Array, clip_ended: jax.Array, step: jax.Array, max_head_distance: float, episode_steps: int) -> tuple[dict, dict]:
-    """(terminations, truncations), each a dict of named boolean flags."""
-    terminated = {"head_distance": head_distance > max_head_distance, "nonfinite": ~finite}
+    """(terminations, truncations), each a dict of named boolean flags; `finite` is False when
+    the simulation diverged (see `Physics.diverged`)."""
+    terminated = {"head_distance": head_distance > max_head_distance, "diverged": ~finite}
     truncated = {"clip_end": clip_ended, "time_limit": step >= episode_steps}
     return terminated, truncated
 

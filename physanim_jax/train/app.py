@@ -24,9 +24,32 @@ def _task(cfg) -> float:
 
     config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
     result = train(config, HydraConfig.get().runtime.output_dir)
+    print(closing_summary(result))
     ret = result.metrics.get("episode/return", math.nan)
     # A sweeper minimises or maximises what the task returns: the last iteration's mean return.
     return ret
+
+
+def closing_summary(result) -> str:
+    """The lines a finished `physanim train` prints under its progress bar."""
+    from physanim_jax.train.metrics import ENGINE_LOG_NAME
+
+    m = result.metrics
+    lines = [f"trained {result.env_steps:,} env steps; run folder {result.run_dir}"]
+    episode = ", ".join(
+        f"{label} {m[key]:.4g}" for key, label in (("episode/length", "episode length"), ("episode/return", "return")) if math.isfinite(m.get(key, math.nan))
+    )
+    if episode:
+        lines.append(f"last iteration: {episode}")
+    if "eval/survival" in m:
+        lines.append(
+            f"evaluation: survival {100 * m['eval/survival']:.0f}%, {m['eval/seconds_survived']:.1f} s alive, "
+            f"position error {m['eval/position_error_cm']:.1f} cm"
+        )
+    warnings = int(m.get("perf/engine_warnings", 0))
+    if warnings:
+        lines.append(f"{warnings} MuJoCo warning(s) in {Path(result.run_dir) / ENGINE_LOG_NAME} (diverged episodes end as failures)")
+    return "\n".join(lines)
 
 
 def schema():

@@ -30,7 +30,7 @@ from physanim_jax.rig.serialize import motion_from_dict, motion_to_dict, rig_fro
 from physanim_jax.rig.skeleton import Motion, Rig
 from physanim_jax.train.config import TrainConfig, to_dict
 from physanim_jax.train.evaluate import EvalConfig, flat_metrics, make_tracking_evaluator, policy_actor
-from physanim_jax.train.metrics import MetricsLogger, Progress
+from physanim_jax.train.metrics import EngineLog, MetricsLogger, Progress
 from physanim_jax.train.ppo import TrainState, make_trainer, state_shardings
 
 CHARACTER_VERSION = 1
@@ -178,6 +178,7 @@ def train(
         with (
             MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead) as log,
             Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress and lead) as progress,
+            EngineLog(run_dir) as engine,
         ):
             # A resumed run whose budget is already spent has nothing left to do.
             for it in range(start, num_iterations if trained_before < budget else start):
@@ -187,6 +188,7 @@ def train(
                 seconds = time.perf_counter() - t0
                 metrics["perf/env_steps_per_s"] = batch / seconds
                 metrics["perf/iteration_s"] = seconds
+                metrics["perf/engine_warnings"] = float(engine.count)
                 steps = (it + 1) * batch
                 trained = trained_before + time.perf_counter() - started
                 out_of_time = trained >= budget

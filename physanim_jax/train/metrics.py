@@ -1,5 +1,5 @@
-"""Run bookkeeping on the host: `MetricsLogger` (metrics.jsonl, metrics.csv, TensorBoard), `Progress` (a live tqdm bar) and
-`read_metrics` (metrics.jsonl back as dicts).
+"""Run bookkeeping on the host: `MetricsLogger` (metrics.jsonl, metrics.csv, TensorBoard), `Progress` (a live tqdm bar),
+`EngineLog` (MuJoCo's warnings into the run's engine.log) and `read_metrics` (metrics.jsonl back as dicts).
 
 metrics.jsonl is the source of truth: one strict-JSON object per logged step, non-finite values as null. metrics.csv is
 derived from it (same rows, one column per metric name ever logged), so it can always be rebuilt from the JSONL.
@@ -13,6 +13,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +23,7 @@ from physanim_jax.io import atomic_write_text
 
 JSONL_NAME = "metrics.jsonl"
 CSV_NAME = "metrics.csv"
+ENGINE_LOG_NAME = "engine.log"
 TENSORBOARD_DIR = "tensorboard"
 _RESERVED = ("step", "time")
 
@@ -247,3 +249,40 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class EngineLog:
+    """While open, MuJoCo's warnings (a diverged simulation's "Nan, Inf or huge value", ...) go
+    to `run_dir/engine.log`, timestamped, and are counted in `count`, instead of through the
+    progress bar; the env already ends each diverged episode as a failure (termination/diverged).
+
+    MuJoCo has one warning handler per process: it is installed on enter and the previous one put
+    back on exit. The engine's worker threads may call it at once, hence the lock.
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, enabled: bool = True):
+        self.path = Path(run_dir) / ENGINE_LOG_NAME
+        self.enabled = enabled
+        self.count = 0
+        self._lock = threading.Lock()
+        self._previous = None
+
+    def _write(self, message: str) -> None:
+        with self._lock:
+            self.count += 1
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} WARNING {message}\n")
+
+    def __enter__(self) -> Self:
+        if self.enabled:
+            import mujoco
+
+            self._previous = mujoco.get_mju_user_warning()
+            mujoco.set_mju_user_warning(self._write)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.enabled:
+            import mujoco
+
+            mujoco.set_mju_user_warning(self._previous)

@@ -84,7 +84,9 @@ def test_c_backend_batched_rollout_is_deterministic_and_resets(c_env):
     assert done.sum() > 0
     t, e = np.nonzero(done[:-1])
     assert np.all(np.asarray(a.step)[t, e] == 0)
-    assert np.all(np.asarray(a.step)[t + 1, e] == 1)
+    # The next step is the new episode's first, unless that episode ended at once too (a reset
+    # drawn at a clip's last frame).
+    assert np.all((np.asarray(a.step)[t + 1, e] == 1) | (done[t + 1, e] == 1))
 
 
 def test_c_backend_nonfinite_state_resets_that_env_only(c_env):
@@ -92,7 +94,32 @@ def test_c_backend_nonfinite_state_resets_that_env_only(c_env):
     states = batched.reset(jax.random.key(4), 4)
     qvel = states.physics.qvel.at[1, 7].set(jnp.nan)
     out = jax.jit(batched.step)(states.replace(physics=states.physics._replace(qvel=qvel)), jnp.zeros((4, c_env.action_size)))
-    flags = np.asarray(out.metrics["termination/nonfinite"])
+    flags = np.asarray(out.metrics["termination/diverged"])
     assert flags.tolist() == [0.0, 1.0, 0.0, 0.0]
     assert int(out.step[1]) == 0 and np.all(np.asarray(out.step)[[0, 2, 3]] == 1)
     assert bool(jnp.all(jnp.isfinite(out.physics.qvel)))
+
+
+def test_c_backend_divergence_is_flagged_not_silently_reset(cmu_env):
+    """MuJoCo's C engine would reset a diverged simulation to the rest pose and carry on; with its
+    auto-reset off, the state stays bad and the engine's warning counters flag that simulation."""
+    c = make_mujoco_physics(cmu_env.model, cmu_env.config.substeps, nthread=1)
+    controller = playback_reset(cmu_env.library, jax.random.key(13))
+    qpos, qvel = playback_pose(cmu_env.library, controller)
+    ctrl = jnp.clip(qpos[cmu_env.qpos_adr], cmu_env.lower, cmu_env.upper)
+    states = jax.vmap(c.init)(jnp.stack([qpos] * 3), jnp.stack([qvel, qvel.at[10].set(1e9), qvel]))
+    new, kin = jax.jit(jax.vmap(c.step))(states, jnp.stack([ctrl] * 3))
+    assert np.asarray(c.diverged(new)).tolist() == [False, True, False]
+    # Not teleported back to the model's rest pose (qpos0): the root is not at the origin.
+    assert not np.allclose(np.asarray(kin.qpos[1, :3]), cmu_env.model.qpos0[:3], atol=1e-3)
+    assert np.all(np.isfinite(np.asarray(kin.qpos)[[0, 2]]))
+
+
+def test_c_backend_forced_divergence_ends_the_episode_as_a_failure(c_env):
+    batched = Batched(AutoReset(c_env))
+    states = batched.reset(jax.random.key(4), 4)
+    qvel = states.physics.qvel.at[2, 10].set(1e9)
+    out = jax.jit(batched.step)(states.replace(physics=states.physics._replace(qvel=qvel)), jnp.zeros((4, c_env.action_size)))
+    assert np.asarray(out.metrics["termination/diverged"]).tolist() == [0.0, 0.0, 1.0, 0.0]
+    assert float(out.done[2]) == 1.0 and float(out.reward[2]) == 0.0 and int(out.step[2]) == 0
+    assert bool(jnp.all(jnp.isfinite(out.physics.qvel))) and bool(jnp.all(jnp.isfinite(out.obs)))

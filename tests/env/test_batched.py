@@ -43,13 +43,27 @@ def test_same_seed_same_trajectory(cmu_env, cmu_rollout):
     assert not np.array_equal(np.asarray(a.physics.qpos), np.asarray(c.physics.qpos))
 
 
+def test_forced_divergence_ends_the_episode_as_a_failure_on_mjx(cmu_env):
+    """A huge but finite velocity (1e9 rad/s) is no NaN: only MuJoCo's divergence criterion (|qacc|
+    beyond 1e10 after the step) catches it, and the episode ends as a counted failure."""
+    batched = Batched(AutoReset(cmu_env))
+    states = batched.reset(jax.random.key(4), 8)
+    states = jax.jit(batched.step)(states, jnp.zeros((8, cmu_env.action_size)))
+    qvel = states.physics.qvel.at[5, 10].set(1e9)
+    out = jax.jit(batched.step)(states.replace(physics=states.physics.replace(qvel=qvel)), jnp.zeros((8, cmu_env.action_size)))
+    diverged = np.asarray(out.metrics["termination/diverged"])
+    assert diverged.tolist() == [0.0] * 5 + [1.0] + [0.0] * 2
+    assert float(out.done[5]) == 1.0 and float(out.truncated[5]) == 0.0 and float(out.reward[5]) == 0.0
+    assert int(out.step[5]) == 0 and bool(jnp.all(jnp.isfinite(out.obs)))
+
+
 def test_nonfinite_state_resets_that_env_only_and_is_counted(cmu_env):
     batched = Batched(AutoReset(cmu_env))
     states = batched.reset(jax.random.key(4), 8)
     states = jax.jit(batched.step)(states, jnp.zeros((8, cmu_env.action_size)))
     qvel = states.physics.qvel.at[2, 10].set(jnp.nan)
     out = jax.jit(batched.step)(states.replace(physics=states.physics.replace(qvel=qvel)), jnp.zeros((8, cmu_env.action_size)))
-    nonfinite = np.asarray(out.metrics["termination/nonfinite"])
+    nonfinite = np.asarray(out.metrics["termination/diverged"])
     assert nonfinite[2] == 1.0 and nonfinite.sum() == 1.0
     assert float(out.done[2]) == 1.0 and float(out.reward[2]) == 0.0
     assert int(out.step[2]) == 0  # restarted from a fresh reference state

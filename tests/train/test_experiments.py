@@ -70,6 +70,10 @@ def test_two_job_multirun(tmp_path):
     cmd = [sys.executable, str(ROOT / "experiments" / "train.py"), "-m", *TINY, "experiment.seed=0,1", f"hydra.sweep.dir={sweep}"]
     proc = subprocess.run(cmd, env=subprocess_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-4000:]
+    # Quiet: each job's closing summary, none of the libraries' import or engine noise.
+    assert proc.stdout.count("trained 256 env steps; run folder") == 2, proc.stdout
+    for noise in ("Failed to import", "libtpu", "The simulation is unstable"):
+        assert noise not in proc.stdout + proc.stderr, noise
     runs = sorted(p for p in sweep.iterdir() if p.is_dir() and (p / "config.json").exists())
     assert len(runs) == 2, list(sweep.iterdir())
     assert [r.name.split("experiment.seed=")[1].split(",")[0] for r in runs] == ["0", "1"]

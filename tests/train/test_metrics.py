@@ -224,3 +224,20 @@ def test_read_metrics_malformed_line_names_file_and_line(tmp_path, bad, message)
     with pytest.raises(ValueError, match=r"metrics\.jsonl, line 2") as info:
         read_metrics(tmp_path)
     assert message in str(info.value)
+
+
+def test_engine_log_takes_mujocos_warnings_off_the_terminal(tmp_path, capfd):
+    import mujoco
+
+    from physanim_jax.train.metrics import EngineLog
+
+    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><freejoint/><geom size=".1"/></body></worldbody></mujoco>')
+    data = mujoco.MjData(model)
+    with EngineLog(tmp_path) as engine:
+        data.qvel[0] = 1e300  # diverges on the next step
+        mujoco.mj_step(model, data)
+    out, err = capfd.readouterr()
+    assert "unstable" not in out + err
+    assert engine.count == 1
+    assert "Nan, Inf or huge value in QVEL" in (tmp_path / "engine.log").read_text()
+    assert mujoco.get_mju_user_warning() is None  # the default handler is back
