@@ -24,7 +24,7 @@ hydra:
     subdir: ${hydra:job.override_dirname}
   job_logging:
     loggers:
-      absl:   # orbax's per-save INFO lines
-        level: WARNING
+      absl:   # orbax's per-save INFO lines and its read-only notices on resume
+        level: ERROR
       jax:    # "Unable to initialize backend 'tpu'" on every machine without one
         level: WARNING

@@ -220,7 +220,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from physanim_jax.checkpoints import CheckpointError
+    from physanim_jax.checkpoints import CheckpointError, quiet_teardown
     from physanim_jax.rig import RigImportError
 
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -236,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (RigImportError, CheckpointError, OSError, ValueError, RuntimeError) as e:
         print(f"physanim {args.command}: error: {e}", file=sys.stderr)
+        quiet_teardown()
         return 2
 
 

@@ -1,5 +1,5 @@
 """Checkpoints: a training run's state, config and character, saved atomically with orbax."""
 
-from physanim_jax.checkpoints.store import Checkpointer, CheckpointError
+from physanim_jax.checkpoints.store import Checkpointer, CheckpointError, quiet_teardown
 
-__all__ = ["CheckpointError", "Checkpointer"]
+__all__ = ["CheckpointError", "Checkpointer", "quiet_teardown"]

@@ -7,6 +7,10 @@
   JSON), the ragdoll's MJCF, observation layout and sizes.
 - "progress": the run's bookkeeping as JSON: wall-clock seconds trained so far (what a time
   budget counts on resume) and the latest evaluation's figures.
+- "checksum": SHA-256 digests of the state's arrays and of the config and character JSON,
+  verified on every restore, so a damaged file is an error rather than a silently different
+  state (orbax itself reads a flipped byte back as a plausible number). Checkpoints written
+  before this item are read unverified.
 
 orbax writes each step into a temporary folder and renames it when complete, so a crash never
 leaves a half-written checkpoint that looks finished; older steps beyond `keep` are deleted only
@@ -15,7 +19,12 @@ after a newer one is finalised.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
 import os
+import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -23,16 +32,49 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
-ITEMS = ("state", "config", "character", "progress")
+ITEMS = ("state", "config", "character", "progress", "checksum")
+REQUIRED_FILES = ("state/_METADATA", "state/manifest.ocdbt", "config/metadata", "character/metadata")
+"""What a step folder must hold to be a checkpoint: looked for before orbax opens it (orbax's
+failures on missing files arrive as tracebacks from its event loop at exit)."""
+MAX_PROBLEM_CHARS = 300
+"""An error's problem text is cut to this (one terminal line, whatever orbax or TensorStore said)."""
 
 
 class CheckpointError(Exception):
-    """A checkpoint that cannot be read, or does not fit the run restoring it."""
+    """A checkpoint that cannot be read, or does not fit the run restoring it: one line, naming
+    the folder or file."""
 
     def __init__(self, path: str | os.PathLike, problem: str):
+        problem = " ".join(str(problem).split())
+        if len(problem) > MAX_PROBLEM_CHARS:
+            problem = problem[: MAX_PROBLEM_CHARS - 3] + "..."
         super().__init__(f"{path}: {problem}")
         self.path = str(path)
         self.problem = problem
+
+
+def _digest_arrays(flat: dict[str, Any]) -> str:
+    """SHA-256 over the arrays' names, dtypes, shapes and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(flat):
+        a = np.ascontiguousarray(np.asarray(flat[name]))
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _digest_json(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _host_readable(flat: dict[str, Any]) -> bool:
+    """Whether this process holds every array whole (not so across hosts: those go unhashed)."""
+    return all(getattr(a, "is_fully_addressable", True) for a in flat.values())
+
+
+def _checksums(flat_state: dict[str, Any], config: dict, character: dict) -> dict:
+    state = _digest_arrays(flat_state) if _host_readable(flat_state) else None
+    return {"algorithm": "sha256", "state": state, "config": _digest_json(config), "character": _digest_json(character)}
 
 
 def _is_key(x: Any) -> bool:
@@ -95,22 +137,41 @@ class Checkpointer:
             # only writer) removes such leftovers when it starts.
             options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
         self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=ITEMS)
+        self._warned: list[int] = []
 
     def latest_step(self) -> int | None:
         """The newest finalised step, or None."""
-        return self._manager.latest_step()
+        steps = self.all_steps()
+        return steps[-1] if steps else None
 
     def all_steps(self) -> list[int]:
-        return sorted(self._manager.all_steps())
+        """Finalised steps; numbered folders that are not checkpoints (no state, config and
+        character) are left alone with a warning."""
+        steps, foreign = [], []
+        for step in sorted(self._manager.all_steps()):
+            path = self._step_path(step)
+            (steps if any((path / item).is_dir() for item in ITEMS) else foreign).append(step)
+        if foreign and foreign != self._warned:
+            self._warned = foreign
+            logging.getLogger(__name__).warning(
+                f"{self.directory}: ignoring {len(foreign)} numbered folder(s) that are not checkpoints: {foreign[:5]}"
+            )
+        return steps
+
+    def _missing_file(self, step: int) -> str | None:
+        path = self._step_path(step)
+        return next((f for f in REQUIRED_FILES if not (path / f).is_file()), None)
 
     def save(self, step: int, state: Any, config: dict, character: dict, progress: dict | None = None) -> None:
         """Start saving `step` (asynchronously: the arrays are copied off the devices before
         this returns, so the caller may donate or overwrite them); `wait()` to finish."""
+        flat = _to_flat(state)
         args = ocp.args.Composite(
-            state=ocp.args.StandardSave(_to_flat(state)),
+            state=ocp.args.StandardSave(flat),
             config=ocp.args.JsonSave(config),
             character=ocp.args.JsonSave(character),
             progress=ocp.args.JsonSave(progress or {}),
+            checksum=ocp.args.JsonSave(_checksums(flat, config, character)),
         )
         self._manager.save(step, args=args, force=True)
 
@@ -130,6 +191,9 @@ class Checkpointer:
             raise CheckpointError(self.directory, "no checkpoint here")
         if step not in self._manager.all_steps():
             raise CheckpointError(self.directory, f"no checkpoint for step {step}; have {self.all_steps()}")
+        missing = self._missing_file(step)
+        if missing is not None:
+            raise CheckpointError(self._step_path(step) / missing, "missing (a damaged or incomplete checkpoint)")
         return step
 
     def restore_metadata(self, step: int | None = None) -> tuple[int, dict, dict]:
@@ -143,7 +207,30 @@ class Checkpointer:
             raise CheckpointError(self._step_path(step), f"cannot read config/character: {type(e).__name__}: {e}") from e
         if not isinstance(out.config, dict) or not isinstance(out.character, dict):
             raise CheckpointError(self._step_path(step), "config or character item is missing or not a JSON object")
+        expected = self._checksum(step)
+        for item, value in (("config", out.config), ("character", out.character)):
+            if expected is not None and expected.get(item) != _digest_json(value):
+                raise CheckpointError(self._step_path(step) / item, "its checksum does not match what was saved (damaged file)")
         return step, out.config, out.character
+
+    def _checksum(self, step: int) -> dict | None:
+        """The step's saved digests, or None for a checkpoint written before they existed."""
+        if not (self._step_path(step) / "checksum").exists():
+            return None
+        try:
+            out = self._manager.restore(step, args=ocp.args.Composite(checksum=ocp.args.JsonRestore()))
+        except Exception as e:  # orbax raises many types for unreadable files; name the step
+            raise CheckpointError(self._step_path(step) / "checksum", f"unreadable: {type(e).__name__}: {e}") from e
+        if not isinstance(out.checksum, dict):
+            raise CheckpointError(self._step_path(step) / "checksum", "not a JSON object (damaged file)")
+        return out.checksum
+
+    def _verify_state(self, step: int, flat: dict[str, Any]) -> None:
+        expected = self._checksum(step)
+        if expected is None or expected.get("state") is None or not _host_readable(flat):
+            return
+        if expected["state"] != _digest_arrays(flat):
+            raise CheckpointError(self._step_path(step) / "state", "its arrays do not match the checksum saved with them (damaged file)")
 
     def restore_progress(self, step: int | None = None) -> dict:
         """The step's "progress" item ({} for a checkpoint written before it existed)."""
@@ -172,6 +259,7 @@ class Checkpointer:
         # Everything saved is restored (orbax's plain path), placed on the host CPU.
         full = {k: jax.ShapeDtypeStruct(tuple(m.shape), m.dtype, sharding=device) for k, m in saved.items()}
         restored = self._read_state(step, full)
+        self._verify_state(step, restored)
         flat = {k: np.asarray(restored[k]) for k in target}
         _check_finite(path, flat)
         return step, _from_flat(flat, like)
@@ -184,6 +272,7 @@ class Checkpointer:
         target = _abstract_flat(abstract_state)
         _check_compatible(path, _saved_leaves(path), target)
         restored = self._read_state(step, target)
+        self._verify_state(step, restored)
         _check_finite(path, restored)
         return step, _from_flat(restored, abstract_state), config, character
 
@@ -192,8 +281,9 @@ class Checkpointer:
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))
         except Exception as e:  # orbax raises many types for damaged files; name the step
+            # TensorStore's own text is a page of internals; its first words are enough.
             raise CheckpointError(
-                self._step_path(step), f"cannot read the state (corrupted or truncated files?): {type(e).__name__}: {e}"
+                self._step_path(step) / "state", f"cannot read its arrays (truncated or damaged files): {type(e).__name__}: {str(e)[:80]}"
             ) from e
         return out.state
 
@@ -230,3 +320,11 @@ def _check_compatible(path: Path, saved: dict[str, Any], target: dict[str, Any])
         shape = tuple(getattr(saved[k], "shape", ()) or ())
         if shape != tuple(t.shape):
             raise CheckpointError(path, f"incompatible state: {k} has shape {shape}, this run expects {tuple(t.shape)}")
+
+
+def quiet_teardown() -> None:
+    """After a checkpoint error, orbax may leave reads in flight whose failures print at exit
+    (unawaited coroutines, "Event loop is closed" in its threads): pages of TensorStore text
+    after the one line that matters. A command about to exit with that line calls this first."""
+    sys.unraisablehook = lambda *_: None
+    threading.excepthook = lambda *_: None

@@ -249,6 +249,18 @@ def _subtree_inertia(model: mujoco.MjModel, data: mujoco.MjData, body: int, poin
     return total
 
 
+def _compile(spec_or_xml: mujoco.MjSpec | str, rig: Rig) -> mujoco.MjModel:
+    """The compiled model, or a one-line `RigImportError` naming the rig's file when MuJoCo
+    refuses it (its messages run over several lines)."""
+    try:
+        if isinstance(spec_or_xml, str):
+            return mujoco.MjModel.from_xml_string(spec_or_xml)
+        return spec_or_xml.compile()
+    except ValueError as e:
+        reason = " ".join(str(e).split())
+        raise RigImportError(rig.source or rig.name, f"MuJoCo refuses its ragdoll: {reason[:300]}") from None
+
+
 def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = RagdollConfig()) -> Ragdoll:
     """Generate and compile the ragdoll of `rig`, its degrees of freedom read from `motions`.
 
@@ -317,7 +329,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
             spec.add_exclude(bodyname1=names[topo.parent[b]], bodyname2=names[b])
 
     # Gains need the masses, so compile once without actuators and measure the rest pose.
-    model = spec.compile()
+    model = _compile(spec, rig)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     if config.self_collision:
@@ -330,7 +342,8 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
     kp, kd, force = [], [], []
     total_mass = float(model.body_mass[body_ids].sum())
-    torque_cap = config.torque_cap_fraction * total_mass * 9.81 * topo.height
+    # The size is the extent, not the height, so a rig lying flat still gets usable limits.
+    torque_cap = config.torque_cap_fraction * total_mass * 9.81 * topo.extent
     # The stiffness floor as an inertia floor (kp = omega^2 I), so damping keeps ratio zeta.
     com_height = float(data.subtree_com[body_ids[0], 2])
     min_inertia = max(config.min_inertia, config.min_stiffness_fraction * total_mass * 9.81 * com_height / config.omega**2)
@@ -349,8 +362,10 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-f, f]
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-    model = spec.compile()
+    model = _compile(spec, rig)
     xml = spec.to_xml()
+    # Checkpoints and sidecars carry the MJCF text, so the text itself must load too.
+    _compile(xml, rig)
 
     joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a)) for b, a in hinge_rows]
     hinge_body = np.array([b for b, _ in hinge_rows], int)

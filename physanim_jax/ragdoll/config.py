@@ -95,7 +95,8 @@ class RagdollConfig:
     120 Hz physics."""
     max_torque_angle: float = 1.0
     """Force limit = stiffness x this angle (radians), at most `torque_cap_fraction` x
-    total mass x g x height (0.3 gives ~250 N m for a 1.7 m, 50 kg ragdoll)."""
+    total mass x g x size (0.3 gives ~250 N m for a 1.7 m, 50 kg ragdoll; the size is the rest
+    pose's longest side, its height for a standing character)."""
     torque_cap_fraction: float = 0.3
     """See `max_torque_angle`."""
     armature: float = 0.01

@@ -35,6 +35,8 @@ class Topology:
         its End Site / pruned extent for leaves).
       rest_pos, rest_rot: rest-pose world joint positions [J, 3] and rotations [J, 4].
       height: standing height of the rest pose (m), floor to the highest tip.
+      extent: the longest side of the rest pose's bounding box (m): the size of a character
+        whatever way it lies (a rig modelled flat, like an arm on a table, has height ~0).
       ground_z: rest-pose z of the lowest point (the sole).
       lateral: per body, the unit world left-right axis of horizontal colliders (zeros if none).
       span: per body, length of horizontal colliders (0 if none).
@@ -51,6 +53,7 @@ class Topology:
     rest_pos: np.ndarray
     rest_rot: np.ndarray
     height: float
+    extent: float
     ground_z: float
     lateral: np.ndarray
     span: np.ndarray
@@ -155,6 +158,7 @@ def analyse(rig: Rig, config: RagdollConfig) -> Topology:
     all_pts = np.concatenate([rest_pos[kept], tip])
     ground_z = float(all_pts[:, 2].min())
     height = float(all_pts[:, 2].max() - ground_z)
+    extent = float((all_pts.max(axis=0) - all_pts.min(axis=0)).max())
 
     # 4. Parts. The root's child with the most leaves below it is the upper body; its chain
     # runs down single children to the branching chest. The chest's primary child leads to the
@@ -236,6 +240,7 @@ def analyse(rig: Rig, config: RagdollConfig) -> Topology:
         rest_pos=rest_pos,
         rest_rot=rest_rot,
         height=height,
+        extent=extent,
         ground_z=ground_z,
         lateral=lateral,
         span=span,

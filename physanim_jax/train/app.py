@@ -22,8 +22,17 @@ def _task(cfg) -> float:
     from physanim_jax.train.config import TrainConfig, from_dict
     from physanim_jax.train.loop import train
 
+    from physanim_jax.checkpoints import CheckpointError, quiet_teardown
+    from physanim_jax.rig import RigImportError
+
     config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
-    result = train(config, HydraConfig.get().runtime.output_dir)
+    try:
+        result = train(config, HydraConfig.get().runtime.output_dir)
+    except (RigImportError, CheckpointError, OSError, ValueError) as e:
+        # The same one line and exit status as every other command, not Hydra's traceback.
+        print(f"physanim train: error: {e}", file=sys.stderr)
+        quiet_teardown()
+        raise SystemExit(2) from None
     print(closing_summary(result))
     ret = result.metrics.get("episode/return", math.nan)
     # A sweeper minimises or maximises what the task returns: the last iteration's mean return.

@@ -106,14 +106,17 @@ class TrainResult(NamedTuple):
 def _check_same_task(path: str, saved: dict, config: TrainConfig) -> None:
     """Only the experiment's bookkeeping may change between a run and its resumption."""
     now = to_dict(config)
+    malformed = [section for section in ("rig", "ragdoll", "env", "ppo", "experiment") if not isinstance(saved.get(section), dict)]
+    if malformed:
+        raise CheckpointError(path, f"its stored config is malformed: {', '.join(malformed)} is not a section")
     diffs = [
-        f"{section}.{k}: {saved.get(section, {}).get(k)!r} -> {v!r}"
+        f"{section}.{k}: {saved[section].get(k)!r} -> {v!r}"
         for section in ("rig", "ragdoll", "env", "ppo")
         for k, v in now[section].items()
-        if saved.get(section, {}).get(k) != v
+        if saved[section].get(k) != v
     ]
-    if saved.get("experiment", {}).get("seed") != now["experiment"]["seed"]:
-        diffs.append(f"experiment.seed: {saved.get('experiment', {}).get('seed')!r} -> {now['experiment']['seed']!r}")
+    if saved["experiment"].get("seed") != now["experiment"]["seed"]:
+        diffs.append(f"experiment.seed: {saved['experiment'].get('seed')!r} -> {now['experiment']['seed']!r}")
     if diffs:
         raise CheckpointError(
             path,

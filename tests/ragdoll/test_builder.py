@@ -13,6 +13,7 @@ import pytest
 from physanim_jax.ragdoll import RagdollConfig, build_ragdoll, builder
 from physanim_jax.ragdoll.mapping import motion_to_qpos
 from physanim_jax.rig import quat
+from shared_data import DATA
 
 Z = np.array([0.0, 0.0, 1.0])
 LIMB_PARTS = ("leg", "arm", "hand", "head", "other")
@@ -354,13 +355,13 @@ def test_gain_ratio_and_force_limits(character):
     cfg = rd.config
     np.testing.assert_allclose(rd.kd / rd.kp, 2 * cfg.zeta / cfg.omega, rtol=1e-12)
     assert np.all(rd.kp >= cfg.omega**2 * cfg.min_inertia * (1 - 1e-12))
-    cap = cfg.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.height
+    cap = cfg.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.extent
     assert np.all(rd.force_limit > 0) and np.all(rd.force_limit <= cap * (1 + 1e-12))
     np.testing.assert_allclose(rd.force_limit, np.minimum(rd.kp * cfg.max_torque_angle, cap), rtol=1e-12)
 
 
 def cfg_cap(rd):
-    return rd.config.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.height
+    return rd.config.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.extent
 
 
 def test_gains_scale_with_omega_and_zeta(cmu):
@@ -370,7 +371,7 @@ def test_gains_scale_with_omega_and_zeta(cmu):
     np.testing.assert_allclose(soft.kd, base.kd * 0.25, rtol=1e-9)
     assert np.any(base.force_limit < cfg_cap(base))  # the paper's rule leaves weak hinges under the cap
     capped = cmu.build(torque_cap_fraction=0.01)
-    cap = 0.01 * capped.total_mass * 9.81 * capped.topology.height
+    cap = 0.01 * capped.total_mass * 9.81 * capped.topology.extent
     np.testing.assert_allclose(capped.force_limit, cap, rtol=1e-12)
 
 
@@ -436,6 +437,21 @@ def test_without_servo_armature_light_bodies_diverge(cmu):
     """The rule is what holds the CMU walk together: with the armature floor alone, the same
     random targets blow it up (light clavicle, hip-joint and toe bodies between stiff servos)."""
     assert _diverged_rollouts(cmu.build(max_servo_omega_dt=1e6)) >= 3
+
+
+def test_a_rig_lying_flat_builds_a_loadable_stable_ragdoll():
+    """skinnedArm is modelled lying flat (height ~1e-17 m): its size rules use the rest pose's
+    extent, so the force limit is a usable fraction of M g extent, not 1e-17 N m that MuJoCo's
+    XML parser refuses; its MJCF loads and random targets keep it finite."""
+    from physanim_jax.rig import load
+
+    rig, motions = load(DATA / "usd" / "skinnedArm.usda")
+    rd = build_ragdoll(rig, motions)
+    assert rd.topology.height < 1e-6 < rd.topology.extent
+    assert np.all(rd.force_limit >= 0.01 * rd.total_mass * 9.81 * rd.topology.extent)
+    model = mujoco.MjModel.from_xml_string(rd.xml)
+    assert model.nu == rd.num_dof
+    assert _diverged_rollouts(rd, rollouts=3, steps=120) == 0
 
 
 def test_env_refuses_a_coarser_timestep_than_the_ragdolls(cmu):
@@ -568,3 +584,19 @@ def test_mjx_step_matches_mujoco_with_saturated_servos(mjx_deepmimic):
     qpos, qvel, data = compare(lift=0.3, push=0.05)
     assert np.any(np.abs(data.actuator_force) >= rd.force_limit * (1 - 1e-9))  # some servo saturates
     np.testing.assert_allclose(qvel, data.qvel, atol=1e-3)
+
+
+def test_a_ragdoll_mujoco_refuses_is_one_line_naming_the_file(tmp_path):
+    """An offset of 1e300 m reads as a (finite) rig but makes NaN collider sizes: MuJoCo's
+    multi-line compile error comes back as one line naming the file."""
+    from physanim_jax.rig import RigImportError, load
+
+    lines = (DATA / "bvh" / "cmu_131_01_walk.bvh").read_text().split("\n")
+    first = next(i for i, line in enumerate(lines) if "OFFSET" in line and i > 5)
+    lines[first] = lines[first].split("OFFSET")[0] + "OFFSET 1e300 0 0"
+    path = tmp_path / "huge.bvh"
+    path.write_text("\n".join(lines))
+    rig, motions = load(path)
+    with pytest.raises(RigImportError) as e:
+        build_ragdoll(rig, motions)
+    assert str(path) in str(e.value) and "MuJoCo refuses" in str(e.value) and "\n" not in str(e.value)
