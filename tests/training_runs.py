@@ -33,6 +33,22 @@ def tiny_config(iterations: int = 4, checkpoint_every: int = 2, **experiment) ->
     return TrainConfig(env=EnvConfig(physics="mujoco", physics_threads=2), ppo=TINY_PPO, experiment=exp)
 
 
+def tiny_overrides(iterations: int = 2, **experiment) -> list[str]:
+    """Hydra overrides for TINY_PPO on the C backend, `iterations` iterations, quiet; extra
+    experiment.* keys as given (with the same defaults as `tiny_config`, they make the same
+    config, so a run can resume a `tiny_config` run)."""
+    ppo = [
+        "ppo=small",
+        f"ppo.num_envs={TINY_PPO.num_envs}",
+        f"ppo.unroll_length={TINY_PPO.unroll_length}",
+        f"ppo.num_minibatches={TINY_PPO.num_minibatches}",
+        f"ppo.policy_hidden=[{','.join(map(str, TINY_PPO.policy_hidden))}]",
+        f"ppo.value_hidden=[{','.join(map(str, TINY_PPO.value_hidden))}]",
+    ]
+    experiment = {"total_env_steps": iterations * TINY_PPO.batch_size, "progress": "false", "tensorboard": "false"} | experiment
+    return [*ppo, "env.physics=mujoco", *(f"experiment.{k}={v}" for k, v in experiment.items())]
+
+
 def subprocess_env(**extra: str) -> dict[str, str]:
     """This process's environment plus JAX's persistent cache settings, so a child process
     reuses what this machine already compiled."""

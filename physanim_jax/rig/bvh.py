@@ -20,124 +20,161 @@ import numpy as np
 
 from physanim_jax.io import atomic_write_text
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, auto_scale, change_basis, forward_kinematics
+from physanim_jax.rig.skeleton import (
+    LIMITS,
+    Motion,
+    Rig,
+    RigImportError,
+    auto_scale,
+    change_basis,
+    check_clip,
+    check_import,
+    check_scale,
+    forward_kinematics,
+    read_text,
+    short,
+)
 
 _POSITION = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 _ROTATION = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 
 
 class _Tokens:
-    """Whitespace tokens with their line numbers, for error messages that point at the file."""
+    """Whitespace tokens with their line numbers, split a line at a time (the frames, most of a
+    file, are read by `_parse_motion` straight from the lines), for errors that point at the file."""
 
     def __init__(self, path: str, text: str):
         self.path = path
-        self.items = [(tok, n) for n, line in enumerate(text.splitlines(), start=1) for tok in line.split()]
-        self.pos = 0
+        self.lines = text.splitlines()
+        self.row = 0  # index of the next line to split
+        self.words: list[str] = []  # what is left of the current line
+        self.last = 0  # line number of the last token read
 
     def next(self, what: str) -> str:
-        if self.pos >= len(self.items):
-            raise RigImportError(self.path, f"file ends early while reading {what} (truncated file?)")
-        tok = self.items[self.pos][0]
-        self.pos += 1
-        return tok
+        while not self.words:
+            if self.row >= len(self.lines):
+                raise RigImportError(self.path, f"file ends early while reading {what} (truncated file?)")
+            self.words = self.lines[self.row].split()[::-1]
+            self.row += 1
+        self.last = self.row
+        return self.words.pop()
 
     def expect(self, word: str) -> None:
         tok = self.next(repr(word))
         if tok != word:
-            self.fail(f"expected {word!r}, found {tok!r}", back=1)
+            self.fail(f"expected {word!r}, found {short(tok)}")
 
     def number(self, what: str) -> float:
         tok = self.next(what)
         try:
             value = float(tok)
         except ValueError:
-            self.fail(f"expected a number for {what}, found {tok!r}", back=1)
+            self.fail(f"expected a number for {what}, found {short(tok)}")
         if not np.isfinite(value):
-            self.fail(f"non-finite value {tok!r} for {what}", back=1)
+            self.fail(f"non-finite value {short(tok)} for {what}")
+        if abs(value) > LIMITS.max_value:
+            self.fail(f"{what} {value:g} is beyond +-{LIMITS.max_value:g}")
         return value
 
-    def line(self, back: int = 0) -> int:
-        i = min(max(self.pos - back, 0), len(self.items) - 1)
-        return self.items[i][1] if self.items else 0
+    def count(self, what: str, limit: int) -> int:
+        """A non-negative integer token, at most `limit`."""
+        tok = self.next(what)
+        if not tok.isdecimal() or not tok.isascii():
+            self.fail(f"{what} must be an integer, found {short(tok)}")
+        if len(tok) > len(str(limit)) or int(tok) > limit:
+            self.fail(f"{what} is {short(tok)[1:-1]}; at most {limit:,}")
+        return int(tok)
 
-    def fail(self, problem: str, back: int = 0):
-        raise RigImportError(self.path, problem, where=f"line {self.line(back)}")
+    def rest(self) -> list[tuple[int, str]]:
+        """(line number, text) of every non-blank line after the last token: the rest of its own line first."""
+        rows = [(self.last, " ".join(self.words[::-1]))] if self.words else []
+        self.words = []
+        rows += [(n, line) for n, line in enumerate(self.lines[self.row :], start=self.row + 1) if line and not line.isspace()]
+        return rows
+
+    def fail(self, problem: str):
+        """RigImportError at the line of the last token read."""
+        raise RigImportError(self.path, problem, where=f"line {self.last}")
 
 
 def _parse_hierarchy(tok: _Tokens):
+    """Names, parents, OFFSETs, channels and End Sites, read iteratively (files nest as deep as they
+    like; `LIMITS.max_depth` and `max_joints` stop them at the line that goes too far)."""
     names, parents, offsets, channels, end_sites = [], [], [], [], {}
     tok.expect("HIERARCHY")
     kind = tok.next("ROOT")
     if kind != "ROOT":
-        tok.fail(f"expected 'ROOT', found {kind!r}", back=1)
+        tok.fail(f"expected 'ROOT', found {short(kind)}")
 
-    def joint(parent: int) -> None:
+    def joint(parent: int) -> int:
         name = tok.next("a joint name")
-        if name in names:
-            tok.fail(f"duplicate joint name {name!r}", back=1)
-        index = len(names)
+        if name in seen:
+            tok.fail(f"duplicate joint name {short(name)}")
+        seen.add(name)
         names.append(name)
         parents.append(parent)
+        bare = short(name)[1:-1]
         tok.expect("{")
         tok.expect("OFFSET")
-        offsets.append([tok.number(f"OFFSET of {name}") for _ in range(3)])
+        offsets.append([tok.number(f"OFFSET of {bare}") for _ in range(3)])
         tok.expect("CHANNELS")
-        count_tok = tok.next("channel count")
-        if not count_tok.isdigit():
-            tok.fail(f"channel count of {name} must be an integer, found {count_tok!r}", back=1)
-        chans = [tok.next(f"channels of {name}") for _ in range(int(count_tok))]
+        count = tok.count(f"channel count of {bare}", LIMITS.max_channels)
+        chans = [tok.next(f"channels of {bare}") for _ in range(count)]
         for c in chans:
             if c not in _POSITION and c not in _ROTATION:
-                tok.fail(f"unknown channel {c!r} on joint {name!r}", back=1)
+                tok.fail(f"unknown channel {short(c)} on joint {short(name)}")
         channels.append(chans)
-        while True:
-            word = tok.next(f"the body of joint {name}")
-            if word == "}":
-                return
-            if word == "JOINT":
-                joint(index)
-            elif word == "End":
-                tok.expect("Site")
-                tok.expect("{")
-                tok.expect("OFFSET")
-                site = [tok.number(f"End Site of {name}") for _ in range(3)]
-                tok.expect("}")
-                # A joint with several End Sites keeps the farthest: it sizes the leaf body.
-                if index not in end_sites or np.linalg.norm(site) > np.linalg.norm(end_sites[index]):
-                    end_sites[index] = np.array(site)
-            else:
-                tok.fail(f"expected 'JOINT', 'End Site' or '}}' in joint {name!r}, found {word!r}", back=1)
+        return len(names) - 1
 
-    joint(-1)
+    seen: set[str] = set()
+    open_joints = [joint(-1)]  # the chain of joints whose '}' is still to come
+    while open_joints:
+        index = open_joints[-1]
+        name = short(names[index])
+        word = tok.next(f"the body of joint {name[1:-1]}")
+        if word == "}":
+            open_joints.pop()
+        elif word == "JOINT":
+            if len(names) >= LIMITS.max_joints:
+                tok.fail(f"more than {LIMITS.max_joints} joints; at most {LIMITS.max_joints} per rig")
+            if len(open_joints) >= LIMITS.max_depth:
+                tok.fail(f"the hierarchy is more than {LIMITS.max_depth} joints deep; at most {LIMITS.max_depth}")
+            open_joints.append(joint(index))
+        elif word == "End":
+            tok.expect("Site")
+            tok.expect("{")
+            tok.expect("OFFSET")
+            site = [tok.number(f"End Site of {name[1:-1]}") for _ in range(3)]
+            tok.expect("}")
+            # A joint with several End Sites keeps the farthest: it sizes the leaf body.
+            if index not in end_sites or np.linalg.norm(site) > np.linalg.norm(end_sites[index]):
+                end_sites[index] = np.array(site)
+        else:
+            tok.fail(f"expected 'JOINT', 'End Site' or '}}' in joint {name}, found {short(word)}")
     return names, parents, np.array(offsets), channels, end_sites
 
 
-def _parse_motion(tok: _Tokens, num_values: int) -> tuple[np.ndarray, float]:
+def _parse_motion(tok: _Tokens, num_values: int, num_joints: int) -> tuple[np.ndarray, float]:
     tok.expect("MOTION")
     tok.expect("Frames:")
-    frames_tok = tok.next("the frame count")
-    if not frames_tok.isdigit():
-        tok.fail(f"frame count must be an integer, found {frames_tok!r}", back=1)
-    num_frames = int(frames_tok)
+    num_frames = tok.count("frame count", LIMITS.max_frames)
     tok.expect("Frame")
     tok.expect("Time:")
     frame_time = tok.number("the frame time")
     if not frame_time > 0:
-        tok.fail(f"frame time must be positive, found {frame_time}", back=1)
+        tok.fail(f"frame time must be positive, found {frame_time:g}")
+    check_clip(tok.path, num_frames, num_joints, 1.0 / frame_time, where=f"line {tok.last}")
     if num_frames == 0:
         raise RigImportError(tok.path, "no animation: 'Frames: 0'")
     # Values are read per line so that a short or long frame is reported at its line.
-    rows: dict[int, list[str]] = {}
-    for t, n in tok.items[tok.pos :]:
-        rows.setdefault(n, []).append(t)
-    lines = sorted(rows)
-    if len(lines) < num_frames:
-        raise RigImportError(tok.path, f"truncated file: header says {num_frames} frames, found {len(lines)}")
-    if len(lines) > num_frames:
-        raise RigImportError(tok.path, f"header says {num_frames} frames but {len(lines)} lines of values follow", where=f"line {lines[num_frames]}")
+    rows = tok.rest()
+    if len(rows) < num_frames:
+        raise RigImportError(tok.path, f"truncated file: header says {num_frames} frames, found {len(rows)}")
+    if len(rows) > num_frames:
+        raise RigImportError(tok.path, f"header says {num_frames} frames but {len(rows)} lines of values follow", where=f"line {rows[num_frames][0]}")
     data = np.empty((num_frames, num_values))
-    for f, n in enumerate(lines):
-        values = rows[n]
+    for f, (n, line) in enumerate(rows):
+        values = line.split()
         if len(values) != num_values:
             raise RigImportError(tok.path, f"frame {f} has {len(values)} values, the hierarchy needs {num_values}", where=f"line {n}")
         try:
@@ -146,6 +183,8 @@ def _parse_motion(tok: _Tokens, num_values: int) -> tuple[np.ndarray, float]:
             raise RigImportError(tok.path, f"frame {f} has a value that is not a number", where=f"line {n}") from None
         if not np.all(np.isfinite(data[f])):
             raise RigImportError(tok.path, f"frame {f} has a non-finite (NaN or inf) value", where=f"line {n}")
+        if not np.all(np.abs(data[f]) <= LIMITS.max_value):
+            raise RigImportError(tok.path, f"frame {f} has a value beyond +-{LIMITS.max_value:g}", where=f"line {n}")
     return data, frame_time
 
 
@@ -161,16 +200,12 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, up_axis: str =
     Raises `RigImportError` naming the file and line for malformed input.
     """
     path = str(path)
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace") as f:
-            text = f.read()
-    except OSError as e:
-        raise RigImportError(path, f"cannot read file: {e.strerror}") from None
     if up_axis not in ("Y", "Z"):
         raise ValueError(f"up_axis must be 'Y' or 'Z', got {up_axis!r}")
-    tok = _Tokens(path, text)
+    # Undecodable bytes become U+FFFD, so a damaged file fails at the token it damaged.
+    tok = _Tokens(path, read_text(path, errors="replace"))
     names, parents, offsets, channels, end_sites = _parse_hierarchy(tok)
-    data, frame_time = _parse_motion(tok, sum(len(c) for c in channels))
+    data, frame_time = _parse_motion(tok, sum(len(c) for c in channels), len(names))
 
     num_joints = len(names)
     translations = np.broadcast_to(offsets, (data.shape[0], num_joints, 3)).copy()
@@ -199,6 +234,7 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, up_axis: str =
         rest_pos, rest_rot = forward_kinematics(rig, rig.rest_rotations, rig.offsets)
         tips = np.array([rest_pos[j] + quat.rotate(rest_rot[j], v) for j, v in end_sites.items()]).reshape(-1, 3)
         scale = auto_scale(rest_pos, tips)
+    scale = check_scale(path, scale)
     motion = Motion(name=rig.name, fps=1.0 / frame_time, translations=translations, rotations=rotations, source=path)
     basis = quat.Y_UP_TO_Z_UP if up_axis == "Y" else quat.IDENTITY
     rig, (motion,) = change_basis(rig, [motion], basis, scale)
@@ -210,6 +246,7 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, up_axis: str =
         "end_sites": {int(j): v.tolist() for j, v in end_sites.items()},
         "frame_time": frame_time,
     }
+    check_import(rig, [motion])
     return dataclasses.replace(rig, source_info=info), motion
 
 

@@ -13,7 +13,7 @@ Conventions, stated once for the whole package:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -21,15 +21,73 @@ import numpy as np
 from physanim_jax.rig import quat
 
 
+@dataclasses.dataclass(frozen=True)
+class ImportLimits:
+    """What the importers accept. Files beyond these are refused with a clear message, checked
+    before the allocation or MuJoCo compile they would blow up; real rigs and clips sit far inside."""
+
+    max_joints: int = 512
+    """Joints per rig: a full-body rig with fingers and face has ~200; every joint becomes a
+    MuJoCo body, and 10,000 of them made the compile hang or run out of memory."""
+    max_depth: int = 128
+    """Joints in the longest parent chain (a humanoid has ~10-20): the BVH parser, MJCF
+    (one nested body per level) and MuJoCo's XML parser all nest that deep."""
+    max_channels: int = 6
+    """Channels per BVH joint: three positions and three rotations."""
+    max_frames: int = 100_000
+    """Frames per clip after resampling (14 minutes at 120 fps): bounds what a frame time, a
+    DeepMimic dt or a USD time-code span can make the importer allocate."""
+    max_samples: int = 10_000_000
+    """Frames x joints per clip: ~560 MB of float64 translations and rotations."""
+    min_fps: float = 1.0
+    """Slowest frame rate (the longest frame time is 1 s); slower is a corrupt header, not mocap."""
+    max_fps: float = 1000.0
+    """Fastest frame rate (the shortest frame time is 1 ms); also the range of USD timeCodesPerSecond,
+    since every time code becomes at least one frame."""
+    max_length: float = 1e4
+    """Metres, the largest |coordinate| of an offset, End Site or translation after scaling:
+    MuJoCo sizes, masses and inertias of bigger bodies overflow or lose all precision."""
+    max_value: float = 1e9
+    """Largest |number| in a file (offsets, channel values, angles, matrix entries, time codes),
+    before any unit is applied, so no arithmetic of the importers overflows."""
+    max_text_bytes: int = 256 * 2**20
+    """Size of a BVH or DeepMimic text file, read whole into memory."""
+    max_message: int = 300
+    """Characters of an error message after the file path, on one line."""
+
+
+LIMITS = ImportLimits()
+
+
+def short(text: Any, limit: int = 40) -> str:
+    """`repr(text)` cut to about `limit` characters, for quoting file content in a message."""
+    r = repr(text)
+    return r if len(r) <= limit else r[: limit - 4] + "...'"
+
+
+def name_list(names: Sequence[Any], shown: int = 3) -> str:
+    """`[a, b, c, ... 9,997 more]`: a list of names bounded for a one-line message."""
+    names = list(names)
+    head = ", ".join(short(n, 40)[1:-1] if isinstance(n, str) else str(n) for n in names[:shown])
+    more = len(names) - shown
+    return f"[{head}, ... {more:,} more]" if more > 0 else f"[{head}]"
+
+
+def _one_line(text: str, limit: int) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class RigImportError(ValueError):
-    """A rig or motion file that cannot be read; the message names the file and the problem."""
+    """A rig or motion file that cannot be read; the message names the file and the problem,
+    on one line of at most `LIMITS.max_message` characters after the path."""
 
     def __init__(self, path: Any, problem: str, where: str | None = None):
         self.path = str(path)
-        self.problem = problem
-        self.where = where
-        loc = f" ({where})" if where else ""
-        super().__init__(f"{self.path}{loc}: {problem}")
+        self.where = _one_line(where, LIMITS.max_message // 3) if where else None
+        loc = f" ({self.where})" if self.where else ""
+        self.problem = _one_line(problem, LIMITS.max_message - len(loc) - 2)
+        super().__init__(f"{self.path}{loc}: {self.problem}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -167,13 +225,115 @@ def topological_order(parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     while len(order) < n:
         ready = np.nonzero(~placed & ((parents < 0) | placed[np.maximum(parents, 0)]))[0]
         if len(ready) == 0:
-            raise ValueError(f"joints {np.nonzero(~placed)[0].tolist()} are not connected to a root (a parent cycle?)")
+            raise ValueError(f"joints {name_list(np.nonzero(~placed)[0].tolist())} are not connected to a root (a parent cycle?)")
         order.append(int(ready[0]))
         placed[ready[0]] = True
     new_index = np.empty(n, np.int64)
     new_index[order] = np.arange(n)
     new_parents = np.array([-1 if parents[old] < 0 else new_index[parents[old]] for old in order], dtype=np.int64)
     return np.asarray(order), new_parents
+
+
+def read_text(path: Any, errors: str = "strict") -> str:
+    """The whole text file at `path` (UTF-8, a BOM dropped), at most `LIMITS.max_text_bytes` long;
+    RigImportError when it cannot be read, is too big, or (errors="strict") is not UTF-8."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(LIMITS.max_text_bytes + 1)
+    except OSError as e:
+        raise RigImportError(path, f"cannot read file: {e.strerror or e}") from None
+    if len(data) > LIMITS.max_text_bytes:
+        raise RigImportError(path, f"file is over {LIMITS.max_text_bytes // 2**20} MiB; at most that much text is read")
+    try:
+        return data.decode("utf-8-sig", errors=errors)
+    except UnicodeDecodeError as e:
+        raise RigImportError(path, f"not UTF-8 text (byte {e.start:,} is {data[e.start:e.start + 1]!r}): a binary or damaged file?") from None
+
+
+def _count(x: float) -> str:
+    """A possibly astronomical count, short: 1,000,001 or 1e+300."""
+    return f"{x:,.0f}" if x < 1e15 else f"{x:.3g}"
+
+
+def hierarchy_depth(parents: np.ndarray) -> int:
+    """Joints in the longest root-to-leaf chain of topologically ordered `parents`."""
+    depth = np.zeros(len(parents), np.int64)
+    for j, p in enumerate(parents):
+        depth[j] = 1 if p < 0 else depth[p] + 1
+    return int(depth.max(initial=0))
+
+
+def check_joint_count(path: Any, count: int, where: str | None = None) -> None:
+    """RigImportError when a rig has more joints than `LIMITS.max_joints`."""
+    if count > LIMITS.max_joints:
+        raise RigImportError(path, f"{_count(count)} joints; at most {LIMITS.max_joints} per rig", where=where)
+
+
+def check_hierarchy(path: Any, parents: np.ndarray, where: str | None = None) -> None:
+    """RigImportError when topologically ordered `parents` exceed the joint or depth limit."""
+    check_joint_count(path, len(parents), where)
+    depth = hierarchy_depth(parents)
+    if depth > LIMITS.max_depth:
+        raise RigImportError(path, f"the hierarchy is {depth} joints deep; at most {LIMITS.max_depth}", where=where)
+
+
+def check_values(path: Any, values: Any, what: str, where: str | None = None, limit: float | None = None) -> np.ndarray:
+    """`values` as float64, or RigImportError naming the first that is not finite or beyond
+    `limit` (default `LIMITS.max_value`, raw file numbers) in magnitude."""
+    limit = LIMITS.max_value if limit is None else limit
+    values = np.asarray(values, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(values) <= limit)
+    if bad.any():
+        index = tuple(int(i) for i in np.argwhere(bad)[0])
+        v = float(values[index])
+        problem = f"non-finite {what} {v}" if not np.isfinite(v) else f"{what} {v:.6g} is beyond +-{limit:g}"
+        at = f"index {index[0] if len(index) == 1 else list(index)}" if values.ndim else None
+        raise RigImportError(path, problem, where=", ".join(x for x in (where, at) if x) or None)
+    return values
+
+
+def check_scale(path: Any, scale: float, what: str = "scale") -> float:
+    """A unit (metres per file unit) that is finite and > 0, else RigImportError."""
+    try:
+        scale = float(scale)
+    except (TypeError, ValueError):
+        raise RigImportError(path, f"{what} must be a number, got {short(scale)}") from None
+    if not (np.isfinite(scale) and 0.0 < scale <= LIMITS.max_value):
+        raise RigImportError(path, f"{what} must be a finite number > 0 (metres per unit), got {scale:g}")
+    return scale
+
+
+def check_clip(path: Any, num_frames: float, num_joints: int, fps: float, where: str | None = None) -> None:
+    """RigImportError unless a clip of `num_frames` (possibly still a float: what a header or a time
+    span would make) at `fps` fits the frame-rate, frame-count and sample limits."""
+    lim = LIMITS
+    if not lim.min_fps <= fps <= lim.max_fps:
+        every = f" (a frame every {1.0 / fps:.3g} s)" if fps > 0 else ""
+        raise RigImportError(path, f"frame rate {fps:.6g} fps{every} is outside {lim.min_fps:g} to {lim.max_fps:g} fps", where=where)
+    if not num_frames <= lim.max_frames:
+        raise RigImportError(path, f"{_count(num_frames)} frames; at most {lim.max_frames:,} per clip", where=where)
+    if num_frames * num_joints > lim.max_samples:
+        raise RigImportError(
+            path, f"{_count(num_frames)} frames x {num_joints} joints; at most {lim.max_samples:,} joint samples per clip", where=where
+        )
+
+
+def check_import(rig: Rig, motions: Sequence[Motion]) -> None:
+    """Every limit of `LIMITS` on an imported rig and its clips (metres, after scaling), as
+    RigImportError naming the rig's or the clip's file."""
+    check_hierarchy(rig.source, rig.parents)
+    for j in range(rig.num_joints):
+        where = f"joint {short(rig.joint_names[j])}"
+        check_values(rig.source, rig.offsets[j], "rest offset (m)", where, LIMITS.max_length)
+        if j in rig.end_sites:
+            check_values(rig.source, rig.end_sites[j], "End Site (m)", where, LIMITS.max_length)
+    for m in motions:
+        check_clip(m.source, m.num_frames, m.translations.shape[1], m.fps)
+        far = np.abs(m.translations).max(axis=(1, 2))
+        if np.any(far > LIMITS.max_length):
+            f = int(np.argmax(far > LIMITS.max_length))
+            check_values(m.source, m.translations[f], "translation (m)", f"frame {f}", LIMITS.max_length)
 
 
 def forward_kinematics(rig: Rig, rotations: np.ndarray, translations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

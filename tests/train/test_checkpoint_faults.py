@@ -11,30 +11,17 @@ import sys
 from pathlib import Path
 
 import pytest
-from training_runs import subprocess_env
+from training_runs import subprocess_env, tiny_overrides
 
 from physanim_jax.cli import main
 
 STEP = 256  # the shared run's last checkpoint (two iterations of 128 env steps)
 
-# The shared run's config (tests/training_runs.py: tiny_config(iterations=2, checkpoint_every=1,
+# The shared run's config (tests/conftest.py: tiny_config(iterations=2, checkpoint_every=1,
 # eval_starts=2)) as Hydra overrides, two iterations further.
 TRAIN = [
-    "ppo=small",
-    "ppo.num_envs=16",
-    "ppo.unroll_length=8",
-    "ppo.num_minibatches=2",
-    "ppo.policy_hidden=[32,32]",
-    "ppo.value_hidden=[32,32]",
-    "env.physics=mujoco",
+    *tiny_overrides(iterations=4, checkpoint_every=1, eval_starts=2, eval_horizon_seconds=0.5, plot="false"),
     "env.physics_threads=2",
-    "experiment.total_env_steps=512",
-    "experiment.checkpoint_every=1",
-    "experiment.eval_starts=2",
-    "experiment.eval_horizon_seconds=0.5",
-    "experiment.progress=false",
-    "experiment.tensorboard=false",
-    "experiment.plot=false",
 ]
 
 

@@ -9,6 +9,7 @@ import sys
 import pytest
 import yaml
 from conftest import ROOT, subprocess_env
+from training_runs import tiny_overrides
 
 from physanim_jax.checkpoints import Checkpointer
 from physanim_jax.cli import main
@@ -51,18 +52,7 @@ def test_unknown_key_or_wrong_type_is_an_error():
         compose(["ppo.num_envs=many"])
 
 
-TINY = [
-    "ppo=small",
-    "ppo.num_envs=16",
-    "ppo.unroll_length=8",
-    "ppo.num_minibatches=2",
-    "ppo.policy_hidden=[32,32]",
-    "ppo.value_hidden=[32,32]",
-    "env.physics=mujoco",
-    "experiment.total_env_steps=256",
-    "experiment.progress=false",
-    "experiment.tensorboard=false",
-]
+TINY = tiny_overrides(iterations=2)
 
 
 def test_two_job_multirun(tmp_path):
