@@ -264,8 +264,18 @@ def _compile(spec_or_xml: mujoco.MjSpec | str, rig: Rig) -> mujoco.MjModel:
 def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = RagdollConfig()) -> Ragdoll:
     """Generate and compile the ragdoll of `rig`, its degrees of freedom read from `motions`.
 
-    Raises `RigImportError` if there is no motion or a clip belongs to another rig.
+    Raises `RigImportError` if there is no motion, a clip belongs to another rig, or MuJoCo
+    refuses what the rig makes (one line naming the rig's file).
     """
+    try:
+        return _build(rig, motions, config)
+    except RigImportError:
+        raise
+    except ValueError as e:  # MjSpec refuses an element (a repeated name, ...) as it is added
+        raise RigImportError(rig.source or rig.name, f"MuJoCo refuses its ragdoll: {' '.join(str(e).split())[:300]}") from None
+
+
+def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdoll:
     if not motions:
         raise RigImportError(rig.source, "no animation: the ragdoll's degrees of freedom come from at least one clip")
     for m in motions:
@@ -289,7 +299,9 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     spec.compiler.degree = False
-    floor = spec.worldbody.add_geom(name=FLOOR, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05])
+    # Body geoms take their joints' names, so the floor's must differ from all of them.
+    floor_name = next(FLOOR + "_" * k for k in range(len(names) + 1) if FLOOR + "_" * k not in names)
+    floor = spec.worldbody.add_geom(name=floor_name, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05])
     floor.contype, floor.conaffinity = _FLOOR_BITS
     floor.friction = [config.friction, 0.005, 0.0001]
 

@@ -27,10 +27,12 @@ from physanim_jax.rig.skeleton import (
     RigImportError,
     auto_scale,
     change_basis,
-    check_clip,
+    check_fps,
+    check_frames,
     check_import,
     check_scale,
     forward_kinematics,
+    naming,
     read_text,
     short,
 )
@@ -158,12 +160,13 @@ def _parse_motion(tok: _Tokens, num_values: int, num_joints: int) -> tuple[np.nd
     tok.expect("MOTION")
     tok.expect("Frames:")
     num_frames = tok.count("frame count", LIMITS.max_frames)
+    check_frames(tok.path, num_frames, num_joints, where=f"line {tok.last}")
     tok.expect("Frame")
     tok.expect("Time:")
     frame_time = tok.number("the frame time")
     if not frame_time > 0:
         tok.fail(f"frame time must be positive, found {frame_time:g}")
-    check_clip(tok.path, num_frames, num_joints, 1.0 / frame_time, where=f"line {tok.last}")
+    check_fps(tok.path, 1.0 / frame_time, where=f"line {tok.last}")
     if num_frames == 0:
         raise RigImportError(tok.path, "no animation: 'Frames: 0'")
     # Values are read per line so that a short or long frame is reported at its line.
@@ -202,6 +205,11 @@ def load_bvh(path: str | os.PathLike, scale: float | None = None, up_axis: str =
     path = str(path)
     if up_axis not in ("Y", "Z"):
         raise ValueError(f"up_axis must be 'Y' or 'Z', got {up_axis!r}")
+    with naming(path):
+        return _load_bvh(path, scale, up_axis)
+
+
+def _load_bvh(path: str, scale: float | None, up_axis: str) -> tuple[Rig, Motion]:
     # Undecodable bytes become U+FFFD, so a damaged file fails at the token it damaged.
     tok = _Tokens(path, read_text(path, errors="replace"))
     names, parents, offsets, channels, end_sites = _parse_hierarchy(tok)

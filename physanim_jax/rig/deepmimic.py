@@ -35,6 +35,7 @@ before the basis change). A leaf without a body shape (or a "null"/"plane" one) 
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 from pathlib import Path
@@ -43,11 +44,36 @@ from typing import Any
 import numpy as np
 
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, resample_times, topological_order
+from physanim_jax.rig.skeleton import (
+    LIMITS,
+    Motion,
+    Rig,
+    RigImportError,
+    change_basis,
+    check_fps,
+    check_frames,
+    check_hierarchy,
+    check_import,
+    check_joint_count,
+    name_list,
+    naming,
+    read_text,
+    resample_times,
+    short,
+    topological_order,
+)
 
 JOINT_DOFS = {"none": 0, "spherical": 4, "revolute": 1, "fixed": 0}
 ROOT_DOFS = 7
 SHAPES = ("null", "box", "capsule", "sphere", "cylinder", "plane")
+# Per shape, the Params that are sizes (metres) and whether 0 is a size: a capsule's cylinder
+# part (Param1) may vanish, leaving a sphere; a diameter, extent or height may not.
+_SIZES = {
+    "sphere": ((0, False),),
+    "box": ((0, False), (1, False), (2, False)),
+    "capsule": ((0, False), (1, True)),
+    "cylinder": ((0, False), (1, False)),
+}
 _Y, _Z = np.eye(3)[1:]
 
 
@@ -56,14 +82,21 @@ def load_deepmimic(character_path: str | os.PathLike, motion_paths: list) -> tup
 
     Raises `RigImportError` naming the file and, where it applies, the frame or joint.
     """
-    data = _read_json(character_path)
-    if "Skeleton" not in data:
-        if "Frames" in data:
-            raise RigImportError(character_path, "this is a DeepMimic motion clip (it has 'Frames'), not a character file (with 'Skeleton')")
-        raise RigImportError(character_path, "not a DeepMimic character file: no 'Skeleton'")
-    rig = _parse_character(character_path, data)
-    motions = [_parse_motion(p, rig) for p in motion_paths]
-    return change_basis(rig, motions, quat.Y_UP_TO_Z_UP, 1.0)
+    with naming(character_path):
+        data = _read_json(character_path)
+        if "Skeleton" not in data:
+            if "Frames" in data:
+                problem = "this is a DeepMimic motion clip (it has 'Frames'), not a character file (with 'Skeleton')"
+                raise RigImportError(character_path, problem)
+            raise RigImportError(character_path, "not a DeepMimic character file: no 'Skeleton'")
+        rig = _parse_character(character_path, data)
+    motions = []
+    for p in motion_paths:
+        with naming(p):
+            motions.append(_parse_motion(p, rig))
+    rig, motions = change_basis(rig, motions, quat.Y_UP_TO_Z_UP, 1.0)
+    check_import(rig, motions)
+    return rig, motions
 
 
 def euler_xyz_to_quat(theta: np.ndarray) -> np.ndarray:
@@ -100,15 +133,13 @@ def shape_tip(shape: str, centre: np.ndarray, theta: np.ndarray, params: np.ndar
 
 
 def _read_json(path: Any) -> dict:
-    try:
-        with open(path) as f:
-            text = f.read()
-    except OSError as e:
-        raise RigImportError(path, f"cannot read file: {e.strerror or e}") from None
+    text = read_text(path)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:
         raise RigImportError(path, f"invalid JSON: {e.msg}", where=f"line {e.lineno}, column {e.colno}") from None
+    except RecursionError:
+        raise RigImportError(path, "invalid JSON: nested too deeply for a DeepMimic file") from None
     if not isinstance(data, dict):
         raise RigImportError(path, f"not a DeepMimic file: the top level is a JSON {type(data).__name__}, not an object")
     return data
@@ -116,8 +147,8 @@ def _read_json(path: Any) -> dict:
 
 def _number(path: Any, entry: dict, key: str, default: float, where: str) -> float:
     value = entry.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise RigImportError(path, f"{key} must be a finite number, got {value!r}", where=where)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not abs(value) <= LIMITS.max_value:
+        raise RigImportError(path, f"{key} must be a finite number within +-{LIMITS.max_value:g}, got {short(value)}", where=where)
     return float(value)
 
 
@@ -137,6 +168,7 @@ def _parse_character(path: Any, data: dict) -> Rig:
         raise RigImportError(path, "'Skeleton' has no 'Joints'")
     if not isinstance(joints, list) or not joints:
         raise RigImportError(path, "'Skeleton' 'Joints' must be a non-empty list")
+    check_joint_count(path, len(joints))
 
     keys = _keys(joints)
     key_to_pos = {k: i for i, k in enumerate(keys)}
@@ -146,17 +178,17 @@ def _parse_character(path: Any, data: dict) -> Rig:
         if not isinstance(j, dict):
             raise RigImportError(path, "a joint must be a JSON object", where=where)
         name = str(j.get("Name", f"joint{keys[i]}"))
-        where = f"joint {i} {name!r}"
+        where = f"joint {i} {short(name)}"
         jtype = j.get("Type")
         if not isinstance(jtype, str) or jtype not in JOINT_DOFS:
-            raise RigImportError(path, f"unknown joint Type {jtype!r}; expected one of {', '.join(JOINT_DOFS)}", where=where)
+            raise RigImportError(path, f"unknown joint Type {short(jtype)}; expected one of {', '.join(JOINT_DOFS)}", where=where)
         parent = j.get("Parent")
         if parent == -1:
             parents_pos.append(-1)
         elif isinstance(parent, int) and not isinstance(parent, bool) and key_to_pos.get(parent, i) != i:
             parents_pos.append(key_to_pos[parent])
         else:
-            raise RigImportError(path, f"Parent {parent!r} is not another joint's ID (or -1 for the root)", where=where)
+            raise RigImportError(path, f"Parent {short(parent)} is not another joint's ID (or -1 for the root)", where=where)
         names.append(name)
         types.append(jtype)
         offsets.append([_number(path, j, f"Attach{a}", 0.0, where) for a in "XYZ"])
@@ -164,16 +196,18 @@ def _parse_character(path: Any, data: dict) -> Rig:
 
     roots = [i for i, p in enumerate(parents_pos) if p == -1]
     if len(roots) != 1:
-        raise RigImportError(path, f"expected exactly one root joint (Parent -1), found {len(roots)}: {[names[i] for i in roots]}")
+        found = name_list([names[i] for i in roots])
+        raise RigImportError(path, f"expected exactly one root joint (Parent -1), found {len(roots)}: {found}")
     for i, t in enumerate(types):
         if t == "none" and i != roots[0]:
-            raise RigImportError(path, "joint Type 'none' is only for the root", where=f"joint {i} {names[i]!r}")
+            raise RigImportError(path, "joint Type 'none' is only for the root", where=f"joint {i} {short(names[i])}")
 
     try:
         order, parents = topological_order(np.asarray(parents_pos))
     except ValueError:
         stuck = [names[i] for i in range(len(parents_pos)) if not _reaches(parents_pos, i, roots[0])]
-        raise RigImportError(path, f"joints not connected to the root (a Parent cycle?): {stuck}") from None
+        raise RigImportError(path, f"joints not connected to the root (a Parent cycle?): {name_list(stuck)}") from None
+    check_hierarchy(path, parents)
     order, parents = order.tolist(), parents.tolist()
     offsets_r = np.array([offsets[p] for p in order])
     rests_r = euler_xyz_to_quat(np.array([rests[p] for p in order]))
@@ -236,12 +270,17 @@ def _body_defs(path: Any, data: dict, joint_keys: list) -> dict:
             raise RigImportError(path, "a body definition must be a JSON object", where=where)
         shape = b.get("Shape", "null")
         if not isinstance(shape, str) or shape not in SHAPES:
-            raise RigImportError(path, f"unknown body Shape {shape!r}; expected one of {', '.join(SHAPES)}", where=where)
+            raise RigImportError(path, f"unknown body Shape {short(shape)}; expected one of {', '.join(SHAPES)}", where=where)
+        params = np.array([_number(path, b, f"Param{k}", 0.0, where) for k in range(3)])
+        for k, zero_ok in _SIZES.get(shape, ()):
+            if not (0.0 <= params[k] <= LIMITS.max_length and (zero_ok or params[k] > 0.0)):
+                bound = f"{'>=' if zero_ok else '>'} 0 and at most {LIMITS.max_length:g} m"
+                raise RigImportError(path, f"{shape} size Param{k} must be {bound}, got {params[k]:g}", where=where)
         out[keys[i]] = (
             shape,
             np.array([_number(path, b, f"Attach{a}", 0.0, where) for a in "XYZ"]),
             np.array([_number(path, b, f"AttachTheta{a}", 0.0, where) for a in "XYZ"]),
-            np.array([_number(path, b, f"Param{k}", 0.0, where) for k in range(3)]),
+            params,
         )
     return out
 
@@ -255,12 +294,13 @@ def _parse_motion(path: Any, rig: Rig) -> Motion:
         raise RigImportError(path, "not a DeepMimic motion file: no 'Frames'")
     loop = data.get("Loop", "none")
     if loop not in ("wrap", "none"):
-        raise RigImportError(path, f"unknown Loop {loop!r}; expected 'wrap' or 'none'")
+        raise RigImportError(path, f"unknown Loop {short(loop)}; expected 'wrap' or 'none'")
     frames = data["Frames"]
     if not isinstance(frames, list):
         raise RigImportError(path, "'Frames' must be a list of frames")
     if not frames:
         raise RigImportError(path, "motion has no frames")
+    check_frames(path, len(frames), rig.num_joints)
 
     values = _frame_values(path, frames, rig)
     dts = values[:, 0]
@@ -269,9 +309,19 @@ def _parse_motion(path: Any, rig: Rig) -> Motion:
         raise RigImportError(path, f"frame duration dt must be positive, got {dts[k]} (only the last frame's dt may be 0)", where=f"frame {k}")
     if dts[-1] < 0:
         raise RigImportError(path, f"frame duration dt must not be negative, got {dts[-1]}", where=f"frame {len(dts) - 1}")
+    # The dts that set the clip's timing (the last one only for a single pose) span 1 ms to 1 s.
+    shortest, longest = 1.0 / LIMITS.max_fps, 1.0 / LIMITS.min_fps
+    timing = dts[:-1] if len(dts) > 1 else dts[dts > 0]
+    if np.any((timing < shortest) | (timing > longest)):
+        k = int(np.nonzero((timing < shortest) | (timing > longest))[0][0])
+        raise RigImportError(
+            path,
+            f"frame duration dt {dts[k]:.6g} s is outside {shortest:g} to {longest:g} s ({LIMITS.min_fps:g} to {LIMITS.max_fps:g} fps)",
+            where=f"frame {k}",
+        )
 
     translations, rotations = _local_transforms(path, values, rig)
-    fps, translations, rotations = _uniform(dts, translations, rotations)
+    fps, translations, rotations = _uniform(path, dts, translations, rotations)
     return Motion(name=Path(path).stem, fps=fps, translations=translations, rotations=rotations, cyclic=loop == "wrap", source=str(path))
 
 
@@ -279,7 +329,7 @@ def _frame_values(path: Any, frames: list, rig: Rig) -> np.ndarray:
     """[T, N] frame values after checking each frame's length, type and finiteness."""
     expected = 1 + sum(rig.source_info["dof_layout"])
     lengths = [len(f) if isinstance(f, list) else -1 for f in frames]
-    common = max(set(lengths), key=lengths.count)
+    common = collections.Counter(lengths).most_common(1)[0][0]
     if common != expected and common >= 0:
         k = lengths.index(common)
         raise RigImportError(
@@ -295,13 +345,21 @@ def _frame_values(path: Any, frames: list, rig: Rig) -> np.ndarray:
             raise RigImportError(path, f"wrong number of values: expected {expected}, got {n}", where=f"frame {k}")
     try:
         values = np.array(frames, dtype=np.float64)
-    except (TypeError, ValueError):
-        k = next(i for i, f in enumerate(frames) if not all(isinstance(v, (int, float)) for v in f))
-        raise RigImportError(path, "a frame must contain only numbers", where=f"frame {k}") from None
-    bad = ~np.isfinite(values)
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an integer beyond float64
+        culprits = ((k, v) for k, f in enumerate(frames) for v in f if not isinstance(v, (int, float)) or abs(v) > LIMITS.max_value)
+        k, v = next(culprits, (0, None))
+        problem = "a frame must contain only numbers" if not isinstance(v, (int, float)) else f"a value beyond +-{LIMITS.max_value:g}"
+        raise RigImportError(path, f"{problem}, got {short(v)}", where=f"frame {k}") from None
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(values) <= LIMITS.max_value)
     if bad.any():
         k, c = (int(x) for x in np.argwhere(bad)[0])
-        raise RigImportError(path, f"non-finite value {values[k, c]} for {_column_owner(rig, c)}", where=f"frame {k}")
+        v, owner = values[k, c], _column_owner(rig, c)
+        if np.isfinite(v):
+            problem = f"value {v:g} for {owner} is beyond +-{LIMITS.max_value:g}"
+        else:
+            problem = f"non-finite value {v:g} for {owner}"
+        raise RigImportError(path, problem, where=f"frame {k}")
     return values
 
 
@@ -313,7 +371,7 @@ def _column_owner(rig: Rig, column: int) -> str:
     for r in _value_order(rig):
         n = rig.source_info["dof_layout"][r]
         if column < start + n:
-            return f"joint {rig.joint_names[r]!r}"
+            return f"joint {short(rig.joint_names[r])}"
         start += n
     return f"column {column}"
 
@@ -354,12 +412,13 @@ def _checked_quat(path: Any, q: np.ndarray, joint: str) -> np.ndarray:
     return q / norms[:, None]
 
 
-def _uniform(dts: np.ndarray, translations: np.ndarray, rotations: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+def _uniform(path: Any, dts: np.ndarray, translations: np.ndarray, rotations: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     """(fps, translations, rotations) sampled uniformly at round(1 / median dt).
 
     Clips whose dts all match 1/fps to 0.1% keep their frames untouched. Others are resampled;
     when their span is within 1% of a whole number of frames, times are stretched to it first
     so that the loop's closing frame (DeepMimic's dts are 0.033332, not 1/30) is not dropped.
+    A resampled clip over `LIMITS.max_frames` (one long dt) is refused naming `path`.
     """
     steps = dts[:-1]
     if steps.size == 0:
@@ -372,5 +431,6 @@ def _uniform(dts: np.ndarray, translations: np.ndarray, rotations: np.ndarray) -
     frames = times[-1] * fps
     if abs(frames - round(frames)) <= 1e-2 * frames:
         times = times * (round(frames) / frames)
+    check_frames(path, np.floor(times[-1] * fps + 1e-6) + 1, translations.shape[1])
     translations, rotations = resample_times(times, translations, rotations, fps)
     return fps, translations, rotations

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 
 import numpy as np
 
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError
+from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, name_list
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 
@@ -27,13 +26,15 @@ def detect_format(path: str | os.PathLike) -> str:
 
 
 def is_deepmimic_motion(path: str | os.PathLike) -> bool:
-    """Whether a DeepMimic file is a motion clip ("Frames") rather than a character ("Skeleton")."""
+    """Whether a DeepMimic file is a motion clip ("Frames") rather than a character ("Skeleton");
+    False for what cannot be read, which the character reader then reports."""
+    from physanim_jax.rig import deepmimic
+
     try:
-        with open(path) as f:
-            data = json.load(f)
-    except (OSError, ValueError):
+        data = deepmimic._read_json(path)
+    except RigImportError:
         return False
-    return isinstance(data, dict) and "Frames" in data
+    return "Frames" in data
 
 
 def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] = (), scale: float | None = None) -> tuple[Rig, list[Motion]]:
@@ -47,7 +48,8 @@ def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] 
 
     Returns:
       (rig, motions), in metres and Z-up. Raises `RigImportError` naming the file and the
-      problem, including a clip whose joints do not match the rig.
+      problem, on one line, including a clip whose joints do not match the rig and files beyond
+      `skeleton.LIMITS` (joints, depth, frames, frame rate, units, magnitudes).
     """
     fmt = detect_format(rig_path)
     if fmt == "bvh":
@@ -82,5 +84,5 @@ def check_same_rig(rig: Rig, other: Rig, path: str | os.PathLike) -> None:
     """Raise unless `other` has the same joints and hierarchy as `rig`."""
     if other.joint_names != rig.joint_names or not np.array_equal(other.parents, rig.parents):
         missing = sorted(set(rig.joint_names) ^ set(other.joint_names))
-        detail = f"joints differ: {missing[:6]}" if missing else "joint order or hierarchy differs"
+        detail = f"joints differ: {name_list(missing, shown=6)}" if missing else "joint order or hierarchy differs"
         raise RigImportError(path, f"motion is for another rig than {rig.source} ({detail})")

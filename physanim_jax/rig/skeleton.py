@@ -12,6 +12,7 @@ Conventions, stated once for the whole package:
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -30,15 +31,16 @@ class ImportLimits:
     """Joints per rig: a full-body rig with fingers and face has ~200; every joint becomes a
     MuJoCo body, and 10,000 of them made the compile hang or run out of memory."""
     max_depth: int = 128
-    """Joints in the longest parent chain (a humanoid has ~10-20): the BVH parser, MJCF
-    (one nested body per level) and MuJoCo's XML parser all nest that deep."""
+    """Joints in the longest parent chain (a humanoid has ~10-20): MJCF nests one body per level,
+    and a 2,000-deep chain wrote XML deeper than MuJoCo's parser accepts."""
     max_channels: int = 6
     """Channels per BVH joint: three positions and three rotations."""
     max_frames: int = 100_000
     """Frames per clip after resampling (14 minutes at 120 fps): bounds what a frame time, a
     DeepMimic dt or a USD time-code span can make the importer allocate."""
-    max_samples: int = 10_000_000
-    """Frames x joints per clip: ~560 MB of float64 translations and rotations."""
+    max_samples: int = 4_000_000
+    """Frames x joints per clip (100,000 frames of 40 joints): an import peaks at ~250 bytes per
+    sample (a 20,000-frame, 100-joint BVH at 750 MB), so this keeps one under ~1.3 GB."""
     min_fps: float = 1.0
     """Slowest frame rate (the longest frame time is 1 s); slower is a corrupt header, not mocap."""
     max_fps: float = 1000.0
@@ -47,11 +49,16 @@ class ImportLimits:
     max_length: float = 1e4
     """Metres, the largest |coordinate| of an offset, End Site or translation after scaling:
     MuJoCo sizes, masses and inertias of bigger bodies overflow or lose all precision."""
+    min_unit: float = 1e-6
+    """Smallest metres per file unit (a scale argument, a USD metersPerUnit): a micrometre."""
+    max_unit: float = 1e6
+    """Largest metres per file unit: 1000 km. Beyond either, the unit is a corrupt number."""
     max_value: float = 1e9
     """Largest |number| in a file (offsets, channel values, angles, matrix entries, time codes),
     before any unit is applied, so no arithmetic of the importers overflows."""
-    max_text_bytes: int = 256 * 2**20
-    """Size of a BVH or DeepMimic text file, read whole into memory."""
+    max_text_bytes: int = 128 * 2**20
+    """Size of a BVH or DeepMimic text file, read whole into memory: any clip within
+    `max_samples` fits (4,000,000 BVH samples of 3 channels at ~7 characters is 84 MB)."""
     max_message: int = 300
     """Characters of an error message after the file path, on one line."""
 
@@ -62,13 +69,16 @@ LIMITS = ImportLimits()
 def short(text: Any, limit: int = 40) -> str:
     """`repr(text)` cut to about `limit` characters, for quoting file content in a message."""
     r = repr(text)
-    return r if len(r) <= limit else r[: limit - 4] + "...'"
+    if len(r) <= limit:
+        return r
+    quote = r[-1] if r[-1] in "'\"" else ""
+    return r[: limit - 3 - len(quote)] + "..." + quote
 
 
 def name_list(names: Sequence[Any], shown: int = 3) -> str:
-    """`[a, b, c, ... 9,997 more]`: a list of names bounded for a one-line message."""
+    """`['a', 'b', 'c', ... 9,997 more]`: a list of names (or indices) bounded for a one-line message."""
     names = list(names)
-    head = ", ".join(short(n, 40)[1:-1] if isinstance(n, str) else str(n) for n in names[:shown])
+    head = ", ".join(short(n) for n in names[:shown])
     more = len(names) - shown
     return f"[{head}, ... {more:,} more]" if more > 0 else f"[{head}]"
 
@@ -234,6 +244,22 @@ def topological_order(parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(order), new_parents
 
 
+# What numpy, json and the interpreter raise on corrupt input that no specific check caught.
+_CORRUPT = (UnicodeError, RecursionError, MemoryError, OverflowError, FloatingPointError, np.linalg.LinAlgError)
+
+
+@contextlib.contextmanager
+def naming(path: Any):
+    """The importers' last resort behind their own checks: what a corrupt file makes numpy, json
+    or the interpreter raise (`_CORRUPT`) becomes RigImportError naming it."""
+    try:
+        yield
+    except RigImportError:
+        raise
+    except _CORRUPT as e:
+        raise RigImportError(path, f"cannot read file ({type(e).__name__}: {e})") from None
+
+
 def read_text(path: Any, errors: str = "strict") -> str:
     """The whole text file at `path` (UTF-8, a BOM dropped), at most `LIMITS.max_text_bytes` long;
     RigImportError when it cannot be read, is too big, or (errors="strict") is not UTF-8."""
@@ -247,7 +273,8 @@ def read_text(path: Any, errors: str = "strict") -> str:
     try:
         return data.decode("utf-8-sig", errors=errors)
     except UnicodeDecodeError as e:
-        raise RigImportError(path, f"not UTF-8 text (byte {e.start:,} is {data[e.start:e.start + 1]!r}): a binary or damaged file?") from None
+        byte = data[e.start : e.start + 1]
+        raise RigImportError(path, f"not UTF-8 text (byte {e.start:,} is {byte!r}): a binary or damaged file?") from None
 
 
 def _count(x: float) -> str:
@@ -294,23 +321,28 @@ def check_values(path: Any, values: Any, what: str, where: str | None = None, li
 
 
 def check_scale(path: Any, scale: float, what: str = "scale") -> float:
-    """A unit (metres per file unit) that is finite and > 0, else RigImportError."""
+    """A unit (metres per file unit) within `LIMITS.min_unit` to `max_unit`, else RigImportError."""
     try:
         scale = float(scale)
     except (TypeError, ValueError):
         raise RigImportError(path, f"{what} must be a number, got {short(scale)}") from None
-    if not (np.isfinite(scale) and 0.0 < scale <= LIMITS.max_value):
-        raise RigImportError(path, f"{what} must be a finite number > 0 (metres per unit), got {scale:g}")
+    if not LIMITS.min_unit <= scale <= LIMITS.max_unit:
+        raise RigImportError(path, f"{what} must be {LIMITS.min_unit:g} to {LIMITS.max_unit:g} (metres per unit), got {scale:g}")
     return scale
 
 
-def check_clip(path: Any, num_frames: float, num_joints: int, fps: float, where: str | None = None) -> None:
-    """RigImportError unless a clip of `num_frames` (possibly still a float: what a header or a time
-    span would make) at `fps` fits the frame-rate, frame-count and sample limits."""
+def check_fps(path: Any, fps: float, where: str | None = None) -> None:
+    """RigImportError unless `fps` is within `LIMITS.min_fps` to `max_fps`."""
     lim = LIMITS
     if not lim.min_fps <= fps <= lim.max_fps:
         every = f" (a frame every {1.0 / fps:.3g} s)" if fps > 0 else ""
         raise RigImportError(path, f"frame rate {fps:.6g} fps{every} is outside {lim.min_fps:g} to {lim.max_fps:g} fps", where=where)
+
+
+def check_frames(path: Any, num_frames: float, num_joints: int, where: str | None = None) -> None:
+    """RigImportError unless a clip of `num_frames` (possibly still a float: what a header or a
+    time span would make) of `num_joints` fits the frame-count and sample limits."""
+    lim = LIMITS
     if not num_frames <= lim.max_frames:
         raise RigImportError(path, f"{_count(num_frames)} frames; at most {lim.max_frames:,} per clip", where=where)
     if num_frames * num_joints > lim.max_samples:
@@ -329,7 +361,8 @@ def check_import(rig: Rig, motions: Sequence[Motion]) -> None:
         if j in rig.end_sites:
             check_values(rig.source, rig.end_sites[j], "End Site (m)", where, LIMITS.max_length)
     for m in motions:
-        check_clip(m.source, m.num_frames, m.translations.shape[1], m.fps)
+        check_fps(m.source, m.fps)
+        check_frames(m.source, m.num_frames, m.translations.shape[1])
         far = np.abs(m.translations).max(axis=(1, 2))
         if np.any(far > LIMITS.max_length):
             f = int(np.argmax(far > LIMITS.max_length))

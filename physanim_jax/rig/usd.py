@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Mapping
 
 import numpy as np
@@ -26,7 +27,27 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from physanim_jax.io import atomic_path
 from physanim_jax.rig import quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, change_basis, forward_kinematics, topological_order
+from physanim_jax.rig.skeleton import (
+    LIMITS,
+    Motion,
+    Rig,
+    RigImportError,
+    change_basis,
+    check_fps,
+    check_frames,
+    check_hierarchy,
+    check_import,
+    check_joint_count,
+    check_scale,
+    check_values,
+    forward_kinematics,
+    name_list,
+    naming,
+    topological_order,
+)
+
+# Frames composed at once when reading an animation: bounds the [frames, joints, 4, 4] matrices.
+_CHUNK = 4096
 
 
 def quat_array_to_wxyz(vt_quat_array) -> np.ndarray:
@@ -63,6 +84,14 @@ def load_usd(path: str | os.PathLike, scale: float | None = None, skeleton: str 
     animation_start_time_codes (one per motion).
     """
     path = str(path)
+    with naming(path):
+        try:
+            return _load_usd(path, scale, skeleton)
+        except Tf.ErrorException as e:  # what a damaged stage makes pxr raise past the checks
+            raise RigImportError(path, f"USD cannot read the stage: {tf_reason(e)}") from None
+
+
+def _load_usd(path: str, scale: float | None, skeleton: str | None) -> tuple[Rig, list[Motion]]:
     stage = _open_stage(path)
     skel = _find_skeleton(stage, path, skeleton)
     skel_path = str(skel.GetPath())
@@ -70,16 +99,23 @@ def load_usd(path: str | os.PathLike, scale: float | None = None, skeleton: str 
     tokens = [str(t) for t in (skel.GetJointsAttr().Get() or [])]
     if not tokens:
         raise RigImportError(path, "Skeleton has no joints", where=skel_path)
+    check_joint_count(path, len(tokens), where=skel_path)
     order, parents = _topological_order(tokens, path, skel_path)
+    check_hierarchy(path, parents, where=skel_path)
     tokens = [tokens[i] for i in order]
 
     rest_local = _rest_local_matrices(skel, path, skel_path)[order]
     skel_world = _skeleton_world(skel, Usd.TimeCode.EarliestTime())
     if not (np.all(np.isfinite(rest_local)) and np.all(np.isfinite(skel_world))):
         raise RigImportError(path, "non-finite (NaN or inf) rest transforms", where=skel_path)
-    rest_t, rest_q = _locals_from_world(_world_matrices(rest_local[None], parents, skel_world[None]), parents)
+    check_values(path, rest_local, "rest transform entry", skel_path)
+    check_values(path, skel_world, "Skeleton transform entry", skel_path)
+    rest_t, rest_q = _locals_from_world(_world_matrices(rest_local[None], parents, skel_world[None], path, skel_path), parents)
 
     tcps = float(stage.GetTimeCodesPerSecond())
+    # Every time code becomes at least one frame, so the time-code rate is a frame-rate bound.
+    if not LIMITS.min_fps <= tcps <= LIMITS.max_fps:
+        raise RigImportError(path, f"timeCodesPerSecond {tcps:.6g} is outside {LIMITS.min_fps:g} to {LIMITS.max_fps:g}")
     animations = _animations(stage, skel, tokens)
     motions, starts = [], []
     for anim in animations:
@@ -89,7 +125,7 @@ def load_usd(path: str | os.PathLike, scale: float | None = None, skeleton: str 
 
     meters_per_unit = float(UsdGeom.GetStageMetersPerUnit(stage))
     up_axis = str(UsdGeom.GetStageUpAxis(stage))
-    used_scale = meters_per_unit if scale is None else float(scale)
+    used_scale = check_scale(path, meters_per_unit, "metersPerUnit") if scale is None else check_scale(path, scale)
     rig = Rig(
         name=os.path.splitext(os.path.basename(path))[0],
         joint_names=_joint_names(tokens),
@@ -114,7 +150,9 @@ def load_usd(path: str | os.PathLike, scale: float | None = None, skeleton: str 
         },
     )
     basis = quat.Y_UP_TO_Z_UP if up_axis == "Y" else quat.IDENTITY
-    return change_basis(rig, motions, basis, used_scale)
+    rig, motions = change_basis(rig, motions, basis, used_scale)
+    check_import(rig, motions)
+    return rig, motions
 
 
 def _open_stage(path: str) -> Usd.Stage:
@@ -124,11 +162,23 @@ def _open_stage(path: str) -> Usd.Stage:
     try:
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as e:
-        detail = " ".join(str(e).split())
-        raise RigImportError(path, f"not a readable USD stage: {detail[:300]}") from None
+        # The parser's "FILE:31:9: ..." would name the file twice.
+        raise RigImportError(path, f"not a readable USD stage: {tf_reason(e).replace(path + ':', 'line ')}") from None
     if stage is None:
         raise RigImportError(path, "not a readable USD stage")
     return stage
+
+
+def tf_reason(e: Tf.ErrorException) -> str:
+    """The first message of a Tf error, without pxr's function and source location that lead
+    each one (a parse error lists dozens)."""
+    try:
+        text = str(e)
+    except UnicodeDecodeError:  # the parser quoted the file's bytes, and they are not text
+        return "a binary or damaged file (USD's error quotes bytes that are not UTF-8)"
+    first = re.search(r" in file \S+ : '(.*?)'\s*(?=\n\s*Error in |$)", text, re.S)
+    text = re.sub(r"pxrInternal_v\w+?__pxrReserved__(::)?", "", first.group(1) if first else text)
+    return " ".join(text.split())
 
 
 def _find_skeleton(stage: Usd.Stage, path: str, prim_path: str | None) -> UsdSkel.Skeleton:
@@ -153,14 +203,27 @@ def _topological_order(tokens: list[str], path: str, skel_path: str) -> tuple[np
     usd_parents = np.asarray(UsdSkel.Topology(tokens).GetParentIndices(), dtype=np.int64)
     roots = [tokens[j] for j in np.nonzero(usd_parents < 0)[0]]
     if len(roots) != 1:
-        raise RigImportError(path, f"Skeleton has {len(roots)} root joints ({', '.join(roots[:4])}); one is needed", where=skel_path)
-    return topological_order(usd_parents)
+        raise RigImportError(path, f"Skeleton has {len(roots)} root joints {name_list(roots)}; one is needed", where=skel_path)
+    try:
+        return topological_order(usd_parents)
+    except ValueError as e:
+        raise RigImportError(path, str(e), where=skel_path) from None
 
 
 def _joint_names(tokens: list[str]) -> tuple[str, ...]:
     """Leaf path components, or the full token where leaves collide."""
     leaves = [t.rsplit("/", 1)[-1] for t in tokens]
     return tuple(leaf if leaves.count(leaf) == 1 else tok for leaf, tok in zip(leaves, tokens))
+
+
+def _matrices(value, n: int) -> np.ndarray | None:
+    """[n, 4, 4] float64 from an attribute value, None unless it is n 4x4 matrices (a missing or
+    mistyped attribute)."""
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    return m if m.shape == (n, 4, 4) else None
 
 
 def _rest_local_matrices(skel: UsdSkel.Skeleton, path: str, skel_path: str) -> np.ndarray:
@@ -170,16 +233,19 @@ def _rest_local_matrices(skel: UsdSkel.Skeleton, path: str, skel_path: str) -> n
     """
     tokens = skel.GetJointsAttr().Get()
     n = len(tokens)
-    rest = skel.GetRestTransformsAttr().Get()
-    if rest is not None and len(rest) == n:
-        return np.asarray(rest, dtype=np.float64).reshape(n, 4, 4)
-    bind = skel.GetBindTransformsAttr().Get()
-    if bind is None or len(bind) != n:
+    rest = _matrices(skel.GetRestTransformsAttr().Get(), n)
+    if rest is not None:
+        return rest
+    bind = _matrices(skel.GetBindTransformsAttr().Get(), n)
+    if bind is None:
         raise RigImportError(path, f"Skeleton has neither restTransforms nor bindTransforms for its {n} joints", where=skel_path)
-    bind = np.asarray(bind, dtype=np.float64).reshape(n, 4, 4)
+    check_values(path, bind, "bindTransforms entry", skel_path)
     parents = UsdSkel.Topology(tokens).GetParentIndices()
     # Row vectors: bind_j = local_j * bind_parent, so local_j = bind_j * inverse(bind_parent).
-    return np.stack([bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p]) for j, p in enumerate(parents)])
+    try:
+        return np.stack([bind[j] if p < 0 else bind[j] @ np.linalg.inv(bind[p]) for j, p in enumerate(parents)])
+    except np.linalg.LinAlgError:
+        raise RigImportError(path, "bindTransforms has a singular matrix: no rest pose can be derived from it", where=skel_path) from None
 
 
 def _skeleton_world(skel: UsdSkel.Skeleton, time) -> np.ndarray:
@@ -206,20 +272,24 @@ def _animations(stage: Usd.Stage, skel: UsdSkel.Skeleton, tokens: list[str]) -> 
     return found
 
 
-def _frame_times(samples: list[float]) -> tuple[list[Usd.TimeCode], float]:
+def _frame_times(samples: list[float], tcps: float, num_joints: int, path: str, where: str) -> tuple[list[Usd.TimeCode], float]:
     """(time codes to evaluate, frames per time code) for an animation's time samples.
 
     One frame per time code over the sampled span (denser if the samples are denser);
     USD interpolates between keys, so sparse keyframes become what a viewer plays. An
-    animation without time samples is one static frame.
+    animation without time samples is one static frame. The frame rate (`tcps` x frames per
+    code) and count are checked against `LIMITS` before a single time code is made.
     """
     if not samples:
         return [Usd.TimeCode.EarliestTime()], 1.0
-    samples = sorted(samples)
+    samples = sorted(check_values(path, samples, "time code", where).tolist())
     gaps = np.diff(samples)
     min_gap = float(gaps.min()) if len(gaps) else 1.0
-    per_code = 1.0 if min_gap >= 1.0 - 1e-6 else float(round(1.0 / min_gap))
-    n = int(math.floor((samples[-1] - samples[0]) * per_code + 1e-6)) + 1
+    per_code = 1.0 if min_gap >= 1.0 - 1e-6 else 1.0 / min_gap
+    check_fps(path, tcps * per_code, where=f"{where}, samples {min_gap:.3g} time codes apart")
+    per_code = float(round(per_code))
+    n = math.floor((samples[-1] - samples[0]) * per_code + 1e-6) + 1
+    check_frames(path, n, num_joints, where=f"{where}, time codes {samples[0]:g} to {samples[-1]:g}")
     return [Usd.TimeCode(samples[0] + k / per_code) for k in range(n)], per_code
 
 
@@ -233,26 +303,33 @@ def _read_motion(anim, skel, tokens, parents, rest_local, tcps, path) -> tuple[M
     index = {t: j for j, t in enumerate(tokens)}
     anim_joints = [str(t) for t in query.GetJointOrder()]
     targets = np.array([index.get(t, -1) for t in anim_joints], dtype=np.int64)
-    times, per_code = _frame_times(list(query.GetJointTransformTimeSamples()))
+    times, per_code = _frame_times(list(query.GetJointTransformTimeSamples()), tcps, len(tokens), path, anim_path)
 
-    local = np.broadcast_to(rest_local, (len(times),) + rest_local.shape).copy()
-    worlds = np.empty((len(times), 4, 4))
-    for f, time in enumerate(times):
-        m = query.ComputeJointLocalTransforms(time)
-        if len(m) != len(anim_joints):
-            raise RigImportError(
-                path,
-                f"UsdSkel cannot compute joint transforms at time code {time.GetValue()}: translations, rotations "
-                f"and scales must each hold {len(anim_joints)} values",
-                where=anim_path,
-            )
-        m = np.asarray(m, dtype=np.float64).reshape(-1, 4, 4)
-        worlds[f] = _skeleton_world(skel, time)
-        # Checked here: the polar decomposition below cannot take NaN.
-        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(worlds[f]))):
-            raise RigImportError(path, "non-finite (NaN or inf) values", where=f"{anim_path}, time code {time.GetValue()}")
-        local[f, targets[targets >= 0]] = m[targets >= 0]
-    tr, rot = _locals_from_world(_world_matrices(local, parents, worlds), parents)
+    tr = np.empty((len(times), len(tokens), 3))
+    rot = np.empty((len(times), len(tokens), 4))
+    for start in range(0, len(times), _CHUNK):
+        chunk = times[start : start + _CHUNK]
+        local = np.broadcast_to(rest_local, (len(chunk),) + rest_local.shape).copy()
+        worlds = np.empty((len(chunk), 4, 4))
+        for f, time in enumerate(chunk):
+            m = query.ComputeJointLocalTransforms(time)
+            if len(m) != len(anim_joints):
+                raise RigImportError(
+                    path,
+                    f"UsdSkel cannot compute joint transforms at time code {time.GetValue()}: translations, rotations "
+                    f"and scales must each hold {len(anim_joints)} values",
+                    where=anim_path,
+                )
+            m = np.asarray(m, dtype=np.float64).reshape(-1, 4, 4)
+            worlds[f] = _skeleton_world(skel, time)
+            # Checked here: the polar decomposition below cannot take NaN.
+            if not (np.all(np.isfinite(m)) and np.all(np.isfinite(worlds[f]))):
+                raise RigImportError(path, "non-finite (NaN or inf) values", where=f"{anim_path}, time code {time.GetValue()}")
+            check_values(path, m, "joint transform entry", f"{anim_path}, time code {time.GetValue()}")
+            check_values(path, worlds[f], "Skeleton transform entry", f"{anim_path}, time code {time.GetValue()}")
+            local[f, targets[targets >= 0]] = m[targets >= 0]
+        part = slice(start, start + len(chunk))
+        tr[part], rot[part] = _locals_from_world(_world_matrices(local, parents, worlds, path, anim_path), parents)
     start = None if times[0].IsEarliestTime() else float(times[0].GetValue())
     try:
         motion = Motion(name=anim.GetPrim().GetName(), fps=tcps * per_code, translations=tr, rotations=rot, cyclic=False, source=path)
@@ -261,12 +338,14 @@ def _read_motion(anim, skel, tokens, parents, rest_local, tcps, path) -> tuple[M
     return motion, start
 
 
-def _world_matrices(local: np.ndarray, parents: np.ndarray, skel_world: np.ndarray) -> np.ndarray:
-    """[T, J, 4, 4] world matrices from parent-local ones (row-vector: child_local * parent_world)."""
+def _world_matrices(local: np.ndarray, parents: np.ndarray, skel_world: np.ndarray, path: str, where: str) -> np.ndarray:
+    """[T, J, 4, 4] world matrices from parent-local ones (row-vector: child_local * parent_world);
+    RigImportError where a chain of scales composes past `LIMITS.max_value`."""
     world = np.empty_like(local)
-    for j, p in enumerate(parents):
-        world[:, j] = local[:, j] @ (skel_world if p < 0 else world[:, p])
-    return world
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j, p in enumerate(parents):
+            world[:, j] = local[:, j] @ (skel_world if p < 0 else world[:, p])
+    return check_values(path, world, "composed joint-to-world entry", where)
 
 
 def _locals_from_world(world: np.ndarray, parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

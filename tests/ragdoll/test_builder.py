@@ -4,6 +4,7 @@ the MJCF text, a passive fall, and MJX."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 
 import mujoco
@@ -586,17 +587,21 @@ def test_mjx_step_matches_mujoco_with_saturated_servos(mjx_deepmimic):
     np.testing.assert_allclose(qvel, data.qvel, atol=1e-3)
 
 
-def test_a_ragdoll_mujoco_refuses_is_one_line_naming_the_file(tmp_path):
-    """An offset of 1e300 m reads as a (finite) rig but makes NaN collider sizes: MuJoCo's
-    multi-line compile error comes back as one line naming the file."""
-    from physanim_jax.rig import RigImportError, load
+def test_a_ragdoll_mujoco_refuses_is_one_line_naming_the_file(cmu):
+    """An offset of 1e300 m (the importers refuse it; built in code here) makes NaN collider
+    sizes: MuJoCo's multi-line compile error comes back as one line naming the file."""
+    from physanim_jax.rig import RigImportError
 
-    lines = (DATA / "bvh" / "cmu_131_01_walk.bvh").read_text().split("\n")
-    first = next(i for i, line in enumerate(lines) if "OFFSET" in line and i > 5)
-    lines[first] = lines[first].split("OFFSET")[0] + "OFFSET 1e300 0 0"
-    path = tmp_path / "huge.bvh"
-    path.write_text("\n".join(lines))
-    rig, motions = load(path)
-    with pytest.raises(RigImportError) as e:
-        build_ragdoll(rig, motions)
-    assert str(path) in str(e.value) and "MuJoCo refuses" in str(e.value) and "\n" not in str(e.value)
+    offsets = cmu.rig.offsets.copy()
+    offsets[1, 0] = 1e300
+    with pytest.raises(RigImportError) as e, np.errstate(all="ignore"):
+        build_ragdoll(dataclasses.replace(cmu.rig, offsets=offsets), cmu.motions)
+    assert cmu.rig.source in str(e.value) and "MuJoCo refuses" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_joint_named_like_the_floor_builds(cmu):
+    """Body geoms take their joints' names; the floor's steps aside rather than repeat one."""
+    names = list(cmu.rig.joint_names)
+    names[0] = builder.FLOOR
+    rd = build_ragdoll(dataclasses.replace(cmu.rig, joint_names=tuple(names)), cmu.motions)
+    assert mujoco.MjModel.from_xml_string(rd.xml).geom(builder.FLOOR + "_").type == mujoco.mjtGeom.mjGEOM_PLANE

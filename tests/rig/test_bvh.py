@@ -520,3 +520,64 @@ def test_non_finite_offset_is_reported_at_its_line(tmp_path, old, new, line):
 def test_utf8_bom_is_accepted(tmp_path):
     rig, m = bvh.load_bvh(write(tmp_path, b"\xef\xbb\xbf" + SMALL.encode()), scale=1.0, up_axis="Z")
     np.testing.assert_allclose(end_site_world(rig, m)[0], small_fk_by_hand()[0], atol=1e-12)
+
+
+# ---------------------------------------------------------------- limits (skeleton.LIMITS)
+
+
+def chain_bvh(depth: int) -> str:
+    """A chain of `depth` joints, each with 3 rotation channels, and one frame of zeros."""
+    joints = "".join(f"JOINT j{i}\n{{\nOFFSET 0 1 0\nCHANNELS 3 Zrotation Xrotation Yrotation\n" for i in range(1, depth))
+    head = "HIERARCHY\nROOT j0\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+    frame = " ".join(["0"] * (3 + 3 * depth))
+    closing = "}\n" * depth
+    return f"{head}{joints}{closing}MOTION\nFrames: 1\nFrame Time: 0.5\n{frame}\n"
+
+
+def test_deep_hierarchy_stops_at_the_depth_limit(tmp_path):
+    # 10,000 levels: the iterative parser stops at joint 129 (line 4 * 128 + 2), no RecursionError.
+    path = write(tmp_path, chain_bvh(10_000))
+    with pytest.raises(RigImportError, match=r"\(line 514\): the hierarchy is more than 128 joints deep; at most 128$"):
+        bvh.load_bvh(path)
+    rig, m = bvh.load_bvh(write(tmp_path, chain_bvh(128), "ok.bvh"))
+    assert rig.num_joints == 128 and m.num_frames == 1
+
+
+def test_wide_hierarchy_stops_at_the_joint_limit(tmp_path):
+    children = "".join(f"JOINT c{i}\n{{\nOFFSET 1 0 0\nCHANNELS 0\n}}\n" for i in range(10_000))
+    text = f"HIERARCHY\nROOT r\n{{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n{children}}}\nMOTION\nFrames: 1\nFrame Time: 1\n0 0 0\n"
+    with pytest.raises(RigImportError, match=r"more than 512 joints; at most 512 per rig"):
+        bvh.load_bvh(write(tmp_path, text))
+
+
+@pytest.mark.parametrize(
+    "old, new, pattern, line",
+    [
+        ("Frames: 3", "Frames: 1000000000", r"frame count is 1000000000; at most 100,000", 22),
+        ("Frames: 3", "Frames: " + "9" * 5000, r"frame count is 9999.*\.\.\.; at most 100,000", 22),
+        ("Frame Time: 0.5", "Frame Time: 1e-300", r"frame rate 1e\+300 fps .* is outside 1 to 1000 fps", 23),
+        ("Frame Time: 0.5", "Frame Time: 2", r"frame rate 0.5 fps .* is outside 1 to 1000 fps", 23),
+        ("Frame Time: 0.5", "Frame Time: 1e300", r"the frame time 1e\+300 is beyond \+-1e\+09", 23),
+        ("OFFSET 0 10 0", "OFFSET 0 -1e308 0", r"OFFSET of mid -1e\+308 is beyond \+-1e\+09", 8),
+        ("CHANNELS 3", "CHANNELS 999999999", r"channel count of tip is 999999999; at most 6", 13),
+    ],
+    ids=["frames-1e9", "frames-5000-digits", "frame-time-1e-300", "frame-time-2s", "frame-time-1e300", "offset-1e308", "channels"],
+)
+def test_limits_name_the_line(tmp_path, old, new, pattern, line):
+    path = write(tmp_path, SMALL.replace(old, new))
+    with pytest.raises(RigImportError, match=pattern) as e:
+        bvh.load_bvh(path)
+    assert e.value.where == f"line {line}" and len(str(e.value)) <= len(str(path)) + 300
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("nan"), 1e12])
+def test_bad_scale_is_refused(tmp_path, scale):
+    with pytest.raises(RigImportError, match=r"scale must be 1e-06 to 1e\+06 \(metres per unit\)"):
+        bvh.load_bvh(write(tmp_path, SMALL), scale=scale)
+
+
+def test_offset_beyond_the_length_limit_after_scaling(tmp_path):
+    path = write(tmp_path, SMALL.replace("OFFSET 0 10 0", "OFFSET 0 1e6 0"))
+    with pytest.raises(RigImportError, match=r"\(joint 'mid', index 2\): rest offset \(m\) 1e\+06 is beyond \+-10000"):
+        bvh.load_bvh(path, scale=1.0)
+    assert bvh.load_bvh(path, scale=0.01)[0].offsets[1, 2] == pytest.approx(1e4)

@@ -283,3 +283,75 @@ def test_motion_passed_as_character_and_back(tmp_path):
 def test_missing_file(tmp_path):
     missing = tmp_path / "nope.txt"
     expect_error(lambda: load_deepmimic(CHAR, [missing]), missing, "cannot read")
+
+
+# Limits (skeleton.LIMITS): checked before the frames are resampled or the ragdoll compiled.
+
+
+@pytest.mark.parametrize(
+    "frame, value, words",
+    [
+        (3, 1e6, ["frame 3", "frame duration dt 1e+06 s is outside 0.001 to 1 s"]),
+        (3, 1e-300, ["frame 3", "frame duration dt 1e-300 s is outside"]),
+        (3, 1e308, ["frame 3", "value 1e+308 for dt is beyond +-1e+09"]),
+    ],
+    ids=["dt-1e6", "dt-1e-300", "dt-1e308"],
+)
+def test_frame_duration_limits(tmp_path, frame, value, words):
+    data = raw(clip("walk"))
+    data["Frames"][frame][0] = value
+    bad = write(tmp_path / "walk.txt", data)
+    expect_error(lambda: load_deepmimic(CHAR, [bad]), bad, *words)
+
+
+def test_long_dts_cannot_resample_past_the_frame_limit(tmp_path):
+    # Each 0.9 s step is allowed, but 4,000 of them at the median's 30 fps make 112,002 frames.
+    pose = raw(clip("walk"))["Frames"][0][1:]
+    frames = [[1 / 30] + pose] * 4001 + [[0.9] + pose] * 4000 + [[0.0] + pose]
+    bad = write(tmp_path / "long.txt", {"Loop": "none", "Frames": frames})
+    expect_error(lambda: load_deepmimic(CHAR, [bad]), bad, "112,002 frames; at most 100,000 per clip")
+
+
+@pytest.mark.parametrize(
+    "index, key, value, words",
+    [
+        (3, "Param0", -0.1, ["BodyDefs 3", "capsule size Param0 must be > 0", "got -0.1"]),
+        (5, "Param2", 0.0, ["BodyDefs 5", "box size Param2 must be > 0", "got 0"]),
+        (0, "Param0", 1e5, ["BodyDefs 0", "sphere size Param0", "at most 10000 m"]),
+    ],
+    ids=["negative-capsule", "flat-box", "huge-sphere"],
+)
+def test_body_sizes_must_be_positive(tmp_path, index, key, value, words):
+    data = raw(CHAR)
+    data["BodyDefs"][index][key] = value
+    bad = write(tmp_path / "char.txt", data)
+    expect_error(lambda: load_deepmimic(bad, [clip("walk")]), bad, *words)
+
+
+def chain(n: int, cycle: bool = False) -> dict:
+    joints = [{"ID": i, "Name": f"j{i}", "Type": "none" if i == 0 else "spherical", "Parent": i - 1, "AttachY": 0.1} for i in range(n)]
+    if cycle:
+        joints[1]["Parent"] = n - 1  # 1 -> 2 -> ... -> n-1 -> 1, none reaching the root
+    return {"Skeleton": {"Joints": joints}}
+
+
+def test_joint_and_depth_limits(tmp_path):
+    big = write(tmp_path / "big.txt", chain(10_000))
+    expect_error(lambda: load_deepmimic(big, []), big, "10,000 joints; at most 512 per rig")
+    deep = write(tmp_path / "deep.txt", chain(200))
+    expect_error(lambda: load_deepmimic(deep, []), deep, "the hierarchy is 200 joints deep; at most 128")
+
+
+def test_cycle_lists_a_few_names(tmp_path):
+    bad = write(tmp_path / "cycle.txt", chain(500, cycle=True))
+    err = expect_error(lambda: load_deepmimic(bad, []), bad, "a Parent cycle?", "['j1', 'j2', 'j3', ... 496 more]")
+    assert len(str(err)) <= len(str(bad)) + 300
+
+
+def test_undecodable_and_deeply_nested_files(tmp_path):
+    latin = tmp_path / "char.txt"
+    latin.write_bytes(CHAR.read_bytes().replace(b'"root"', b'"r\xf6ot"', 1))
+    expect_error(lambda: load_deepmimic(latin, []), latin, "not UTF-8 text (byte ", "b'\\xf6'")
+    nested = tmp_path / "walk.txt"
+    nested.write_text("[" * 100_000 + "]" * 100_000)
+    expect_error(lambda: load_deepmimic(CHAR, [nested]), nested, "invalid JSON: nested too deeply")

@@ -300,3 +300,52 @@ def test_nan_in_animation_names_file_and_prim(tmp_path):
     path = author_stage(tmp_path / "nan.usda", root_translations={0: (0, 0, 100), 1: (math.nan, 0, 100)})
     with pytest.raises(RigImportError, match=r"nan\.usda \(/Char/Skel/Walk, time code 1.0\): non-finite"):
         usd.load_usd(path)
+
+
+# --- limits (skeleton.LIMITS) -------------------------------------------------------------
+
+
+def arm_with(tmp_path: Path, old: str, new: str) -> Path:
+    text = ARM.read_text()
+    assert old in text
+    path = tmp_path / "arm.usda"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(
+    "old, new, pattern",
+    [
+        ("metersPerUnit = .01", "metersPerUnit = 0", r"metersPerUnit must be 1e-06 to 1e\+06 \(metres per unit\), got 0$"),
+        ("metersPerUnit = .01", "metersPerUnit = -1", r"metersPerUnit must be .*, got -1$"),
+        ("upAxis = 'Y'", "upAxis = 'Y'\n    timeCodesPerSecond = 1e-9", r"timeCodesPerSecond 1e-09 is outside 1 to 1000$"),
+        ("upAxis = 'Y'", "upAxis = 'Y'\n    timeCodesPerSecond = 1e12", r"timeCodesPerSecond 1e\+12 is outside 1 to 1000$"),
+        ("10: [(0.7071", "1000000000: [(0.7071", r"\(/Model/Skel/Anim, time codes 1 to 1e\+09\): 1,000,000,000 frames; at most 100,000 per clip$"),
+        ("10: [(0.7071", "1.000000000001: [(0.7071", r"\(/Model/Skel/Anim, samples 1e-12 time codes apart\): frame rate .* is outside 1 to 1000 fps$"),
+        ("(0,0,4,1)", "(0,0,-1e308,1)", r"\(/Model/Skel, index \[2, 3, 2\]\): bindTransforms entry -1e\+308 is beyond \+-1e\+09$"),
+    ],
+    ids=["mpu-0", "mpu-negative", "tcps-1e-9", "tcps-1e12", "span-1e9", "samples-1e-12-apart", "bind-1e308"],
+)
+def test_limits_are_checked_before_reading_frames(tmp_path, old, new, pattern):
+    # bind-1e308 also drops restTransforms, so the rest pose comes from the bind pose.
+    path = arm_with(tmp_path, old, new)
+    if "1e308" in new:
+        path.write_text(path.read_text().replace("uniform matrix4d[] restTransforms", "uniform matrix4d[] unused"))
+    with pytest.raises(RigImportError, match=pattern) as e:
+        usd.load_usd(path)
+    assert str(e.value).startswith(str(path)) and len(str(e.value)) <= len(str(path)) + 300
+
+
+def test_joint_limit_before_topology(tmp_path):
+    tokens = ", ".join(['"r"'] + [f'"r/c{i}"' for i in range(10_000)])
+    path = arm_with(tmp_path, 'uniform token[] joints = ["Shoulder", "Shoulder/Elbow", "Shoulder/Elbow/Hand"]', f"uniform token[] joints = [{tokens}]")
+    with pytest.raises(RigImportError, match=r"arm\.usda \(/Model/Skel\): 10,001 joints; at most 512 per rig$"):
+        usd.load_usd(path)
+
+
+def test_binary_garbage_after_a_usda_header(tmp_path):
+    path = tmp_path / "garbage.usda"
+    path.write_bytes(b"#usda 1.0\n" + np.random.default_rng(2).bytes(2048))
+    with pytest.raises(RigImportError, match=r"garbage\.usda: not a readable USD stage: a binary or damaged file") as e:
+        usd.load_usd(path)
+    assert "\n" not in str(e.value)
