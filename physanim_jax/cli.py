@@ -235,10 +235,27 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (RigImportError, CheckpointError, OSError, ValueError, RuntimeError) as e:
-        print(f"physanim {args.command}: error: {e}", file=sys.stderr)
         quiet_teardown()
+        print(f"physanim {args.command}: error: {e}", file=sys.stderr)
         return 2
 
 
+def run() -> None:
+    """The `physanim` console command: `main`, then exit. After an error line (status 2) the
+    process ends at once: orbax may still have reads in flight from a damaged checkpoint, and
+    letting the interpreter tear them down prints their tracebacks at random under that line."""
+    import os
+
+    try:
+        code = main()
+    except SystemExit as e:  # `physanim train` errors leave Hydra this way
+        code = e.code if isinstance(e.code, int) else 1
+    if code == 2:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(2)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

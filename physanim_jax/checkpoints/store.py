@@ -278,13 +278,21 @@ class Checkpointer:
 
     def _read_state(self, step: int, target: dict[str, jax.ShapeDtypeStruct]) -> dict[str, Any]:
         """The step's flat state restored onto `target`; unreadable files are a CheckpointError."""
+        # When one read fails, orbax closes its event loop while the others are still in flight
+        # on TensorStore's threads, and each prints its own failure (as an unraisable exception)
+        # as it lands, possibly before this thread can react: so they are silenced before the
+        # reads start, and given back only when they all succeed.
+        hooks = sys.excepthook, sys.unraisablehook
+        sys.excepthook = sys.unraisablehook = lambda *_: None
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target)))
         except Exception as e:  # orbax raises many types for damaged files; name the step
+            quiet_teardown()
             # TensorStore's own text is a page of internals; its first words are enough.
             raise CheckpointError(
                 self._step_path(step) / "state", f"cannot read its arrays (truncated or damaged files): {type(e).__name__}: {str(e)[:80]}"
             ) from e
+        sys.excepthook, sys.unraisablehook = hooks
         return out.state
 
 
@@ -324,7 +332,10 @@ def _check_compatible(path: Path, saved: dict[str, Any], target: dict[str, Any])
 
 def quiet_teardown() -> None:
     """After a checkpoint error, orbax may leave reads in flight whose failures print at exit
-    (unawaited coroutines, "Event loop is closed" in its threads): pages of TensorStore text
-    after the one line that matters. A command about to exit with that line calls this first."""
+    (unawaited coroutines, "Event loop is closed" in its threads, asyncio's "exception was never
+    retrieved" log records): pages of TensorStore text after the one line that matters. A
+    command about to exit with that line calls this first."""
     sys.unraisablehook = lambda *_: None
     threading.excepthook = lambda *_: None
+    sys.excepthook = lambda *_: None  # TensorStore's own threads report through PyErr_Print
+    logging.getLogger("asyncio").disabled = True

@@ -236,7 +236,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
     result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in pool.shapes.items()}
 
     def call(state: CState, ctrl: jax.Array | None, xfrc: jax.Array | None = None) -> tuple[CState, Kinematics]:
-        args = state._asdict()
+        args = {k: getattr(state, k) for k in _STATE_FIELDS}  # `diverged` is an output only
 
         def host(args, ctrl=None, xfrc=None):
             arrays = {k: np.asarray(v) for k, v in args.items()}

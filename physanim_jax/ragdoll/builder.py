@@ -249,18 +249,6 @@ def _subtree_inertia(model: mujoco.MjModel, data: mujoco.MjData, body: int, poin
     return total
 
 
-def _compile(spec_or_xml: mujoco.MjSpec | str, rig: Rig) -> mujoco.MjModel:
-    """The compiled model, or a one-line `RigImportError` naming the rig's file when MuJoCo
-    refuses it (its messages run over several lines)."""
-    try:
-        if isinstance(spec_or_xml, str):
-            return mujoco.MjModel.from_xml_string(spec_or_xml)
-        return spec_or_xml.compile()
-    except ValueError as e:
-        reason = " ".join(str(e).split())
-        raise RigImportError(rig.source or rig.name, f"MuJoCo refuses its ragdoll: {reason[:300]}") from None
-
-
 def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = RagdollConfig()) -> Ragdoll:
     """Generate and compile the ragdoll of `rig`, its degrees of freedom read from `motions`.
 
@@ -271,7 +259,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
         return _build(rig, motions, config)
     except RigImportError:
         raise
-    except ValueError as e:  # MjSpec refuses an element (a repeated name, ...) as it is added
+    except ValueError as e:  # MjSpec refuses an element as it is added, or the compile (NaN sizes, ...)
         raise RigImportError(rig.source or rig.name, f"MuJoCo refuses its ragdoll: {' '.join(str(e).split())[:300]}") from None
 
 
@@ -341,7 +329,7 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
             spec.add_exclude(bodyname1=names[topo.parent[b]], bodyname2=names[b])
 
     # Gains need the masses, so compile once without actuators and measure the rest pose.
-    model = _compile(spec, rig)
+    model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     if config.self_collision:
@@ -374,10 +362,10 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-f, f]
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
-    model = _compile(spec, rig)
+    model = spec.compile()
     xml = spec.to_xml()
     # Checkpoints and sidecars carry the MJCF text, so the text itself must load too.
-    _compile(xml, rig)
+    mujoco.MjModel.from_xml_string(xml)
 
     joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a)) for b, a in hinge_rows]
     hinge_body = np.array([b for b, _ in hinge_rows], int)

@@ -30,8 +30,8 @@ def _task(cfg) -> float:
         result = train(config, HydraConfig.get().runtime.output_dir)
     except (RigImportError, CheckpointError, OSError, ValueError) as e:
         # The same one line and exit status as every other command, not Hydra's traceback.
-        print(f"physanim train: error: {e}", file=sys.stderr)
         quiet_teardown()
+        print(f"physanim train: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
     print(closing_summary(result))
     ret = result.metrics.get("episode/return", math.nan)
