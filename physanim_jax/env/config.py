@@ -7,7 +7,7 @@ import dataclasses
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """DReCon's reward constants: r = E_fall * (r_pos + r_vel + r_local + r_com)."""
+    """DReCon's reward constants: r = E_fall * (r_pos + r_vel + r_local + r_com + w r_drift)."""
 
     pos_scale: float = 7.37
     """r_pos = exp(-pos_scale / N_c * sum of squared point distances), N_c colliders, 6 points each."""
@@ -17,6 +17,12 @@ class RewardConfig:
     """r_local = exp(-local_scale / N_j * sum of squared local rotation angles), N_j non-root joints."""
     com_scale: float = 1.0
     """r_com = exp(-com_scale * |COM velocity difference|^2)."""
+    drift_scale: float = 20.0
+    """r_drift = exp(-drift_scale * |horizontal world COM distance|^2): 0.93 at 6 cm, 0.17 at 30 cm."""
+    drift_weight: float = 1.0
+    """w: DReCon's four terms compare each character in its own frame, so nothing rewards staying
+    where the reference is, and the world error is mostly drift (CMU walk, 120 min: 6.2 of 8.8 cm
+    mean position error). 0 gives the paper's reward."""
     fall_offset: float = 1.3
     """E_fall = clamp(fall_offset - fall_slope * d_head^2, 0, 1)."""
     fall_slope: float = 1.4

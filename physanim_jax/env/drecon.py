@@ -25,7 +25,7 @@ from physanim_jax.env import motors
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.features import Features, features, make_body_tables, make_reference_table, reference_features
 from physanim_jax.env.observations import OBSERVATIONS
-from physanim_jax.env.physics import is_bad, make_physics, with_timestep
+from physanim_jax.env.physics import make_physics, with_timestep
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library, make_clip_playback
@@ -33,7 +33,7 @@ from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
 
-REWARD_TERMS = ("pos", "vel", "local", "com", "fall_factor")
+REWARD_TERMS = ("pos", "vel", "local", "com", "drift", "fall_factor")
 TERMINATION_FLAGS = ("head_distance", "diverged")
 TRUNCATION_FLAGS = ("clip_end", "time_limit")
 
@@ -169,10 +169,9 @@ class DReConEnv:
             ctrl = ctrl + self.feedforward_gain * ref_qvel[self.tables.dof_adr]
         xfrc = None if push is None else jnp.zeros((self.model.nbody, 6), jnp.float32).at[self.push_body, :3].set(push)
         physics, kin = self.physics.step(state.physics, ctrl, xfrc)
-        # Diverged in this step (the engine's own criterion), or handed a bad state: either way
-        # the new state is garbage, whatever it looks like.
-        stable = ~self.physics.diverged(physics) & ~is_bad(kin.qpos, kin.qvel)
-        finite = stable & ~is_bad(self.physics.qpos(state.physics), self.physics.qvel(state.physics))
+        # Diverged in this step (the engine's own criterion, which a bad state handed in trips
+        # too): the new state is garbage, whatever it looks like.
+        finite = ~self.physics.diverged(physics)
         # A blown-up simulation is scored as zeros and ends; it never leaks NaN into the batch.
         sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
         ref = reference_features(self.reference, controller)

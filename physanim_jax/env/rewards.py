@@ -21,10 +21,12 @@ def head_distance(sim: Features, ref: Features, head: jax.Array) -> jax.Array:
 
 
 def drecon_reward(sim: Features, ref: Features, head: jax.Array, config: RewardConfig) -> tuple[jax.Array, dict]:
-    """DReCon: r = E_fall * (r_pos + r_vel + r_local + r_com), each term in [0, 1]; max 4.
+    """DReCon: r = E_fall * (r_pos + r_vel + r_local + r_com + w r_drift), each term in [0, 1];
+    max 4 + w.
 
     Positions and velocities of the six points per collider are compared in each character's
-    own frame; local rotations per non-root body; E_fall from the world head distance.
+    own frame; local rotations per non-root body; r_drift and E_fall in the world (horizontal COM
+    distance, head distance).
     """
     n_c = sim.points.shape[0]
     p_sim = to_character_frame(sim, sim.points, positions=True)
@@ -37,9 +39,10 @@ def drecon_reward(sim: Features, ref: Features, head: jax.Array, config: RewardC
     r_local = jnp.exp(-config.local_scale / (n_c - 1) * jnp.sum(angles**2))
     dv = to_character_frame(ref, ref.com_vel, positions=False) - to_character_frame(sim, sim.com_vel, positions=False)
     r_com = jnp.exp(-config.com_scale * jnp.sum(dv**2))
+    r_drift = jnp.exp(-config.drift_scale * jnp.sum((ref.com[:2] - sim.com[:2]) ** 2))
     fall = jnp.clip(config.fall_offset - config.fall_slope * head_distance(sim, ref, head) ** 2, 0.0, 1.0)
-    terms = {"pos": r_pos, "vel": r_vel, "local": r_local, "com": r_com, "fall_factor": fall}
-    return fall * (r_pos + r_vel + r_local + r_com), terms
+    terms = {"pos": r_pos, "vel": r_vel, "local": r_local, "com": r_com, "drift": r_drift, "fall_factor": fall}
+    return fall * (r_pos + r_vel + r_local + r_com + config.drift_weight * r_drift), terms
 
 
 REWARDS = {"drecon": drecon_reward}

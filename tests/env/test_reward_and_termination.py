@@ -1,10 +1,13 @@
 """DReCon reward, observations and early termination on real ragdolls (MJX kinematics vs the reference table)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from physanim_jax.env.config import RewardConfig
 from physanim_jax.env.features import features, reference_features
 from physanim_jax.env.rewards import drecon_reward, head_distance
 from physanim_jax.kinematic.clips import playback_pose, playback_reset
@@ -35,8 +38,8 @@ def reference_pose(cmu_env):
 def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose):
     controller, qpos, qvel = reference_pose
     reward, terms, dist, obs = scorer(qpos, qvel, controller)
-    assert float(reward) == pytest.approx(4.0, abs=1e-4)
-    for name in ("pos", "vel", "local", "com", "fall_factor"):
+    assert float(reward) == pytest.approx(5.0, abs=1e-4)  # four DReCon terms and the drift term
+    for name in ("pos", "vel", "local", "com", "drift", "fall_factor"):
         assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
     assert float(dist) < 1e-5
     n_dof = 42
@@ -62,6 +65,24 @@ def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, referenc
     assert all(a > b for a, b in zip(pos, pos[1:])), pos
     assert all(a > b for a, b in zip(local, local[1:])), local
     assert local[-1] < 0.5 * local[0]
+
+
+def test_drift_lowers_only_the_world_term(reference_pose, cmu_env):
+    """Moving the whole ragdoll sideways leaves the character-frame terms at 1 and lowers r_drift
+    as exp(-drift_scale d^2); the paper's reward (drift_weight 0) does not see it."""
+    controller, qpos, qvel = reference_pose
+    env = cmu_env
+    sim = features(env.tables, env.physics.kinematics(env.physics.init(qpos.at[1].add(0.1), qvel)))
+    ref = reference_features(env.reference, controller)
+    ours, terms = drecon_reward(sim, ref, env.tables.head, RewardConfig())
+    paper, _ = drecon_reward(sim, ref, env.tables.head, dataclasses.replace(RewardConfig(), drift_weight=0.0))
+    for name in ("pos", "vel", "local", "com"):
+        assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
+    assert float(terms["drift"]) == pytest.approx(np.exp(-RewardConfig().drift_scale * 0.1**2), abs=1e-3)
+    fall = float(terms["fall_factor"])
+    assert 0.5 < fall <= 1.0
+    assert float(paper) == pytest.approx(4.0 * fall, abs=1e-3)
+    assert float(ours) == pytest.approx(fall * (4.0 + float(terms["drift"])), abs=1e-3)
 
 
 def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, reference_pose, cmu_env):
