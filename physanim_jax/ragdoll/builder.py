@@ -264,11 +264,8 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
 
 
 def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdoll:
-    if not motions:
-        raise RigImportError(rig.source, "no animation: the ragdoll's degrees of freedom come from at least one clip")
-    for m in motions:
-        if m.rotations.shape[1] != rig.num_joints:
-            raise RigImportError(m.source, f"motion has {m.rotations.shape[1]} joints, the rig {rig.num_joints}")
+    """`build_ragdoll` itself; MuJoCo's ValueErrors pass through to it."""
+    _check_motions(rig, motions)
     topo = analyse(rig, config)
     rest_pos, rest_rot = dof.rest_offsets(topo)
     h = dof.clip_rotations(topo, rest_rot, motions)
@@ -276,11 +273,69 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
     rom = dof.range_of_motion(h, axes, config)
     colliders = _colliders(topo, config, stance_up(rig, topo, motions) if config.feet_from_stance else None)
     names = [rig.joint_names[j] for j in topo.kept]
-    # The rest pose stands on the floor: its lowest collider point at z = 0.
-    lowest = min(c.lowest_z(topo.rest_pos[j], topo.rest_rot[j]) for c, j in zip(colliders, topo.kept))
+    pos = _standing(topo, rest_pos, colliders)
 
+    spec = _new_spec(rig.name, names, config)
+    hinge_rows = _add_bodies(spec, names, topo, pos, rest_rot, axes, rom, colliders, config)
+    # Gains need the masses, so compile once without actuators and measure the rest pose.
+    model, data = _rest_pose(spec)
+    if config.self_collision:
+        _exclude_touching(spec, model, data)
+    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
+    hinges = [hinge_name(names[b], a) for b, a in hinge_rows]
+    kp, kd, force = _servo_gains(model, data, body_ids, hinge_rows, hinges, topo.extent, config)
+    _add_actuators(spec, hinge_rows, hinges, kp, kd, force, rom, config)
+    model, xml = _compile(spec)
+
+    joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in hinges]
+    hinge_body = np.array([b for b, _ in hinge_rows], int)
+    hinge_axis = np.array([a for _, a in hinge_rows], int)
+    return Ragdoll(
+        rig=rig,
+        config=config,
+        model=model,
+        xml=xml,
+        topology=topo,
+        axes=axes,
+        rom=rom,
+        rest_pos=rest_pos,
+        rest_rot=rest_rot,
+        colliders=tuple(colliders),
+        body_ids=body_ids,
+        joint_body=topo.body_of,
+        hinge_body=hinge_body,
+        hinge_axis=hinge_axis,
+        qpos_adr=np.array([model.jnt_qposadr[j] for j in joint_ids], int),
+        dof_adr=np.array([model.jnt_dofadr[j] for j in joint_ids], int),
+        lower=rom.lower[hinge_body, hinge_axis],
+        upper=rom.upper[hinge_body, hinge_axis],
+        kp=np.array(kp),
+        kd=np.array(kd),
+        force_limit=np.array(force),
+    )
+
+
+def _check_motions(rig: Rig, motions: Sequence[Motion]) -> None:
+    """RigImportError unless there is at least one motion and every one has the rig's joint count."""
+    if not motions:
+        raise RigImportError(rig.source, "no animation: the ragdoll's degrees of freedom come from at least one clip")
+    for m in motions:
+        if m.rotations.shape[1] != rig.num_joints:
+            raise RigImportError(m.source, f"motion has {m.rotations.shape[1]} joints, the rig {rig.num_joints}")
+
+
+def _standing(topo: Topology, rest_pos: np.ndarray, colliders: Sequence[Collider]) -> list[np.ndarray]:
+    """Each body's position [3] in its parent, the root's lowered so that the rest pose stands on
+    the floor: its lowest collider point at z = 0."""
+    lowest = min(c.lowest_z(topo.rest_pos[j], topo.rest_rot[j]) for c, j in zip(colliders, topo.kept))
+    return [rest_pos[b] - (np.array([0.0, 0.0, lowest]) if b == 0 else 0.0) for b in range(len(topo.kept))]
+
+
+def _new_spec(model_name: str, names: Sequence[str], config: RagdollConfig) -> mujoco.MjSpec:
+    """An MjSpec with the simulation options (implicitfast, radians) and the floor plane, named
+    apart from every body's geom."""
     spec = mujoco.MjSpec()
-    spec.modelname = rig.name
+    spec.modelname = model_name
     spec.option.timestep = config.timestep
     spec.option.iterations = config.solver_iterations
     spec.option.ls_iterations = config.ls_iterations
@@ -292,14 +347,29 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
     floor = spec.worldbody.add_geom(name=floor_name, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 0.05])
     floor.contype, floor.conaffinity = _FLOOR_BITS
     floor.friction = [config.friction, 0.005, 0.0001]
+    return spec
 
+
+def _add_bodies(
+    spec: mujoco.MjSpec,
+    names: Sequence[str],
+    topo: Topology,
+    pos: Sequence[np.ndarray],
+    rest_rot: np.ndarray,
+    axes: np.ndarray,
+    rom: dof.RangeOfMotion,
+    colliders: Sequence[Collider],
+    config: RagdollConfig,
+) -> list[tuple[int, int]]:
+    """Add the body tree to `spec`: per body (at `pos`, `rest_rot` in its parent) the root's free
+    joint or its kept hinges, its collider geom, and a contact exclusion with its parent.
+    Returns the (body, axis) of every hinge, in the order added."""
     contype, conaffinity = _BODY_BITS[config.self_collision]
     bodies = []
     hinge_rows = []
     for b in range(len(topo.kept)):
         parent = spec.worldbody if topo.parent[b] < 0 else bodies[topo.parent[b]]
-        pos = rest_pos[b] - (np.array([0.0, 0.0, lowest]) if b == 0 else 0.0)
-        body = parent.add_body(name=names[b], pos=pos, quat=rest_rot[b])
+        body = parent.add_body(name=names[b], pos=pos[b], quat=rest_rot[b])
         if b == 0:
             body.add_freejoint(name="root")
         for a in range(3):
@@ -327,34 +397,68 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
         bodies.append(body)
         if topo.parent[b] >= 0:
             spec.add_exclude(bodyname1=names[topo.parent[b]], bodyname2=names[b])
+    return hinge_rows
 
-    # Gains need the masses, so compile once without actuators and measure the rest pose.
+
+def _rest_pose(spec: mujoco.MjSpec) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """The spec compiled as it stands, and its data after mj_forward in the rest pose (qpos0)."""
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    if config.self_collision:
-        # Wide torso colliders reach past their children: pairs that touch in the rest pose
-        # would start in deep contact, so they never collide (like parent and child).
-        touching = {tuple(sorted(int(model.geom_bodyid[g]) for g in data.contact[i].geom)) for i in range(data.ncon)}
-        for a, b in sorted(touching):
-            if a > 0 and b > 0 and model.body_parentid[b] != a:
-                spec.add_exclude(bodyname1=model.body(a).name, bodyname2=model.body(b).name)
-    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
+    return model, data
+
+
+def _exclude_touching(spec: mujoco.MjSpec, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Exclude from contact every pair of bodies (not parent and child) that touch in the rest
+    pose (`data` after mj_forward). Wide torso colliders reach past their children: such pairs
+    would start in deep contact, so they never collide (like parent and child)."""
+    touching = {tuple(sorted(int(model.geom_bodyid[g]) for g in data.contact[i].geom)) for i in range(data.ncon)}
+    for a, b in sorted(touching):
+        if a > 0 and b > 0 and model.body_parentid[b] != a:
+            spec.add_exclude(bodyname1=model.body(a).name, bodyname2=model.body(b).name)
+
+
+def _servo_gains(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    body_ids: np.ndarray,
+    hinge_rows: Sequence[tuple[int, int]],
+    hinges: Sequence[str],
+    extent: float,
+    config: RagdollConfig,
+) -> tuple[list[float], list[float], list[float]]:
+    """Per hinge, (kp, kd, force limit) from the rest pose's subtree inertia about its axis:
+    kp = omega^2 I, kd = 2 zeta omega I, force = kp * max_torque_angle, capped in proportion
+    to the character's weight times its `extent`."""
     kp, kd, force = [], [], []
     total_mass = float(model.body_mass[body_ids].sum())
     # The size is the extent, not the height, so a rig lying flat still gets usable limits.
-    torque_cap = config.torque_cap_fraction * total_mass * 9.81 * topo.extent
+    torque_cap = config.torque_cap_fraction * total_mass * 9.81 * extent
     # The stiffness floor as an inertia floor (kp = omega^2 I), so damping keeps ratio zeta.
     com_height = float(data.subtree_com[body_ids[0], 2])
     min_inertia = max(config.min_inertia, config.min_stiffness_fraction * total_mass * 9.81 * com_height / config.omega**2)
-    for b, a in hinge_rows:
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a))
+    for (b, _), name in zip(hinge_rows, hinges):
+        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
         inertia = max(_subtree_inertia(model, data, body_ids[b], data.xanchor[jid], data.xaxis[jid]), min_inertia)
         kp.append(config.omega**2 * inertia)
         kd.append(2.0 * config.zeta * config.omega * inertia)
         force.append(min(kp[-1] * config.max_torque_angle, torque_cap))
-    for (b, a), p, d, f in zip(hinge_rows, kp, kd, force):
-        name = hinge_name(names[b], a)
+    return kp, kd, force
+
+
+def _add_actuators(
+    spec: mujoco.MjSpec,
+    hinge_rows: Sequence[tuple[int, int]],
+    hinges: Sequence[str],
+    kp: Sequence[float],
+    kd: Sequence[float],
+    force: Sequence[float],
+    rom: dof.RangeOfMotion,
+    config: RagdollConfig,
+) -> None:
+    """One position servo per hinge (its gains, ctrl range = its limits, force range +-force),
+    and the armature that keeps each servo stable at the timestep."""
+    for (b, a), name, p, d, f in zip(hinge_rows, hinges, kp, kd, force):
         spec.joint(name).armature = max(config.armature, p * (config.timestep / config.max_servo_omega_dt) ** 2)
         act = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_position(kp=p, kv=d)
@@ -362,34 +466,12 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-f, f]
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+
+
+def _compile(spec: mujoco.MjSpec) -> tuple[mujoco.MjModel, str]:
+    """The final model and its MJCF text, checked to load on its own."""
     model = spec.compile()
     xml = spec.to_xml()
     # Checkpoints and sidecars carry the MJCF text, so the text itself must load too.
     mujoco.MjModel.from_xml_string(xml)
-
-    joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, hinge_name(names[b], a)) for b, a in hinge_rows]
-    hinge_body = np.array([b for b, _ in hinge_rows], int)
-    hinge_axis = np.array([a for _, a in hinge_rows], int)
-    return Ragdoll(
-        rig=rig,
-        config=config,
-        model=model,
-        xml=xml,
-        topology=topo,
-        axes=axes,
-        rom=rom,
-        rest_pos=rest_pos,
-        rest_rot=rest_rot,
-        colliders=tuple(colliders),
-        body_ids=body_ids,
-        joint_body=topo.body_of,
-        hinge_body=hinge_body,
-        hinge_axis=hinge_axis,
-        qpos_adr=np.array([model.jnt_qposadr[j] for j in joint_ids], int),
-        dof_adr=np.array([model.jnt_dofadr[j] for j in joint_ids], int),
-        lower=rom.lower[hinge_body, hinge_axis],
-        upper=rom.upper[hinge_body, hinge_axis],
-        kp=np.array(kp),
-        kd=np.array(kd),
-        force_limit=np.array(force),
-    )
+    return model, xml

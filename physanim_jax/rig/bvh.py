@@ -15,6 +15,8 @@ import dataclasses
 import itertools
 import os
 import warnings
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -471,6 +473,38 @@ def save_bvh(rig: Rig, motion: Motion, path: str | os.PathLike) -> None:
         cannot be written (more than 3 rotation channels, or the same axis twice in a row).
       OSError: `path` cannot be written (e.g. its folder does not exist).
     """
+    tr, rot = _checked_motion(rig, motion)
+    names = _bvh_names(rig.joint_names)
+    source, why = (None, "") if rig.source_format != "bvh" else _bvh_layout(rig)
+    if rig.source_format == "bvh" and source is None:
+        warnings.warn(f"{rig.name}: writing a generic BVH: {why}", stacklevel=2)
+    layout = _generic_file_layout(rig, tr) if source is None else _source_file_layout(rig, source)
+    orders = [_rotation_order(c, names[j]) for j, c in enumerate(layout.channels)]
+    tr_file = _to_file_frame(tr, layout.up_axis) / layout.scale
+    rot_file = quat.normalize(_rotations_to_file_frame(rot, layout.up_axis))
+    euler = _continuous_euler(rot_file, orders)
+    lossy = _lossy_joints(names, layout, orders, euler, tr_file, rot_file)
+    if lossy:
+        warnings.warn(f"{rig.name}: the BVH channels cannot hold the motion of {', '.join(lossy)}", stacklevel=2)
+    values = _frame_values(rig, layout.channels, tr_file, euler)
+    lines = _hierarchy_lines(rig.parents, names, layout) + _motion_lines(values, motion.fps)
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+class _FileLayout(NamedTuple):
+    """How `save_bvh` writes a rig's hierarchy."""
+
+    scale: float  # metres per file unit
+    up_axis: str  # the file's up axis, "Y" or "Z"
+    channels: list[list[str]]  # per joint, its channels in file order
+    base: np.ndarray  # [J, 3] the OFFSETs (file units) the self-check holds fixed components to
+    offset_text: list[str]  # per joint, the numbers of its OFFSET line
+    site_text: dict[int, str]  # per joint with an End Site, the numbers of the End Site's OFFSET line
+
+
+def _checked_motion(rig: Rig, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    """The motion's translations [T, J, 3] and rotations [T, J, 4] as float64; ValueError
+    unless they have the rig's joint count."""
     n = rig.num_joints
     tr = np.asarray(motion.translations, dtype=np.float64)
     rot = np.asarray(motion.rotations, dtype=np.float64)
@@ -479,58 +513,82 @@ def save_bvh(rig: Rig, motion: Motion, path: str | os.PathLike) -> None:
             f"motion {motion.name!r} has {tr.shape[1] if tr.ndim == 3 else '?'} joints per frame, "
             f"rig {rig.name!r} has {n}: they do not belong together"
         )
-    num_frames = tr.shape[0]
+    return tr, rot
+
+
+def _bvh_names(joint_names: Sequence[str]) -> list[str]:
+    """Every joint's BVH-safe, unique name (`_bvh_name`), first come first served."""
     taken: set[str] = set()
-    names = [_bvh_name(nm, j, taken) for j, nm in enumerate(rig.joint_names)]
+    return [_bvh_name(nm, j, taken) for j, nm in enumerate(joint_names)]
 
-    layout, why = (None, "") if rig.source_format != "bvh" else _bvh_layout(rig)
-    if rig.source_format == "bvh" and layout is None:
-        warnings.warn(f"{rig.name}: writing a generic BVH: {why}", stacklevel=2)
-    if layout is not None:
-        scale, up_axis, channels = layout["scale"], layout["up_axis"], layout["channels"]
-        basis = quat.Y_UP_TO_Z_UP if up_axis == "Y" else quat.IDENTITY
-        # Raw numbers where the rig still has them (tolerance: what change_basis' float noise allows).
-        derived = _to_file_frame(rig.offsets, up_axis) / scale
-        error = np.abs(quat.rotate(basis, layout["offsets"]) * scale - rig.offsets)
-        same = np.all(error <= 1e-9 * (1.0 + np.abs(rig.offsets)), axis=1)
-        offsets = np.where(same[:, None], layout["offsets"], derived)
-        offset_text = [" ".join(_fmt(x) if s else _fmt(x, 9) for x in o) for o, s in zip(offsets, same)]
-        site_text = {}
-        for j, v in rig.end_sites.items():
-            raw = layout["end_sites"].get(j)
-            if raw is not None and np.all(np.abs(quat.rotate(basis, raw) * scale - v) <= 1e-9 * (1.0 + np.abs(v))):
-                site_text[j] = " ".join(_fmt(x) for x in raw)
-            else:
-                site_text[j] = " ".join(_fmt(x, 9) for x in _to_file_frame(v, up_axis) / scale)
-    else:
-        scale, up_axis = _GENERIC_SCALE, "Y"
-        moving = np.any(np.abs(tr - rig.offsets) > _TRANSLATION_TOL, axis=(0, 2))
-        channels = [list(_GENERIC_ROOT)] + [list(_GENERIC_ROOT if moving[j] else _GENERIC_ROTATION) for j in range(1, n)]
-        offset_text = [" ".join(_fmt(x, 9) for x in o) for o in _to_file_frame(rig.offsets, up_axis) / scale]
-        site_text = {j: " ".join(_fmt(x, 9) for x in _to_file_frame(v, up_axis) / scale) for j, v in rig.end_sites.items()}
 
-    orders = [_rotation_order(c, names[j]) for j, c in enumerate(channels)]
-    tr_file = _to_file_frame(tr, up_axis) / scale
-    rot_file = quat.normalize(_rotations_to_file_frame(rot, up_axis))
-    euler = _continuous_euler(rot_file, orders)
+def _numbers(v: np.ndarray, decimals: int | None = None) -> str:
+    """The values of v, space separated (`_fmt`)."""
+    return " ".join(_fmt(x, decimals) for x in v)
 
-    # Self-check: what load_bvh will rebuild from these channels, against the motion.
+
+def _derived_text(v: np.ndarray, up_axis: str, scale: float) -> str:
+    """A rig vector [3] (Z-up, metres) as file numbers, rounded to 9 decimals."""
+    return _numbers(_to_file_frame(v, up_axis) / scale, 9)
+
+
+def _raw_fits(raw: np.ndarray, v: np.ndarray, basis: np.ndarray, scale: float) -> np.ndarray:
+    """Per vector, whether the file's raw numbers [..., 3] still give the rig's v [..., 3] (Z-up,
+    metres), to the tolerance that change_basis' float noise allows."""
+    return np.all(np.abs(quat.rotate(basis, raw) * scale - v) <= 1e-9 * (1.0 + np.abs(v)), axis=-1)
+
+
+def _source_file_layout(rig: Rig, source: dict) -> _FileLayout:
+    """The layout of the BVH file the rig came from (`_bvh_layout`): its raw OFFSETs and End
+    Sites where the rig still has them, derived from the rig where it does not."""
+    scale, up_axis = source["scale"], source["up_axis"]
+    basis = quat.Y_UP_TO_Z_UP if up_axis == "Y" else quat.IDENTITY
+    same = _raw_fits(source["offsets"], rig.offsets, basis, scale)
+    offset_text = [
+        _numbers(raw) if s else _derived_text(v, up_axis, scale) for raw, v, s in zip(source["offsets"], rig.offsets, same)
+    ]
+    site_text = {}
+    for j, v in rig.end_sites.items():
+        raw = source["end_sites"].get(j)
+        fits = raw is not None and np.all(_raw_fits(raw, v, basis, scale))
+        site_text[j] = _numbers(raw) if fits else _derived_text(v, up_axis, scale)
+    return _FileLayout(scale, up_axis, source["channels"], source["offsets"], offset_text, site_text)
+
+
+def _generic_file_layout(rig: Rig, tr: np.ndarray) -> _FileLayout:
+    """The generic layout (Y-up, centimetres, ZXY Euler), with position channels on the root and
+    on every joint whose translations `tr` [T, J, 3] leave its OFFSET."""
+    scale, up_axis = _GENERIC_SCALE, "Y"
+    moving = np.any(np.abs(tr - rig.offsets) > _TRANSLATION_TOL, axis=(0, 2))
+    channels = [list(_GENERIC_ROOT)] + [list(_GENERIC_ROOT if moving[j] else _GENERIC_ROTATION) for j in range(1, rig.num_joints)]
+    base = _to_file_frame(rig.offsets, up_axis) / scale
+    offset_text = [_numbers(o, 9) for o in base]
+    site_text = {j: _derived_text(v, up_axis, scale) for j, v in rig.end_sites.items()}
+    return _FileLayout(scale, up_axis, channels, base, offset_text, site_text)
+
+
+def _lossy_joints(
+    names: list[str], layout: _FileLayout, orders: list[str], euler: list[np.ndarray], tr_file: np.ndarray, rot_file: np.ndarray
+) -> list[str]:
+    """The self-check: what load_bvh will rebuild from these channels, against the motion (in the
+    file's frame and units). One line per joint whose rotation or fixed (channel-less)
+    translation it misses by more than `_ROTATION_TOL` / `_TRANSLATION_TOL`."""
+    num_frames = rot_file.shape[0]
     lossy = []
-    for j, (chans, order) in enumerate(zip(channels, orders)):
+    for j, (chans, order) in enumerate(zip(layout.channels, orders)):
         back = quat.from_euler(euler[j], order) if order else np.broadcast_to(quat.IDENTITY, (num_frames, 4))
         err = float(np.max(quat.angle(quat.mul(quat.conj(back), rot_file[:, j]))))
         fixed = [a for c, a in _POSITION.items() if c not in chans]
-        base = layout["offsets"][j] if layout is not None else _to_file_frame(rig.offsets[j], up_axis) / scale
-        off = float(np.max(np.abs(tr_file[:, j, fixed] - base[fixed]) * scale)) if fixed else 0.0
+        off = float(np.max(np.abs(tr_file[:, j, fixed] - layout.base[j][fixed]) * layout.scale)) if fixed else 0.0
         if err > _ROTATION_TOL or off > _TRANSLATION_TOL:
             lossy.append(f"{names[j]} (rotation off by {err:.3g} rad, translation by {off:.3g} m)")
-    if lossy:
-        warnings.warn(f"{rig.name}: the BVH channels cannot hold the motion of {', '.join(lossy)}", stacklevel=2)
+    return lossy
 
-    # Frame values, columns in file (depth-first) order.
-    order_ = _depth_first(rig.parents)
+
+def _frame_values(rig: Rig, channels: list[list[str]], tr_file: np.ndarray, euler: list[np.ndarray]) -> np.ndarray:
+    """[T, C] the frame values, columns in file (depth-first) order; ValueError if no joint has a channel."""
     columns = []
-    for j in order_:
+    for j in _depth_first(rig.parents):
         rot_i = 0
         for c in channels[j]:
             if c in _POSITION:
@@ -540,11 +598,13 @@ def save_bvh(rig: Rig, motion: Motion, path: str | os.PathLike) -> None:
                 rot_i += 1
     if not columns:
         raise ValueError(f"rig {rig.name!r}: no joint has a channel, and a BVH file needs at least one")
-    values = np.stack(columns, axis=1)
+    return np.stack(columns, axis=1)
 
-    # Hierarchy text.
+
+def _hierarchy_lines(parents: np.ndarray, names: list[str], layout: _FileLayout) -> list[str]:
+    """The HIERARCHY section, one tab per level, joints depth first."""
     children: dict[int, list[int]] = {}
-    for j, p in enumerate(rig.parents):
+    for j, p in enumerate(parents):
         children.setdefault(int(p), []).append(j)
     lines = ["HIERARCHY"]
     stack: list[tuple[int, int, bool]] = [(0, 0, False)]  # (joint, depth, closing)
@@ -556,13 +616,19 @@ def save_bvh(rig: Rig, motion: Motion, path: str | os.PathLike) -> None:
             continue
         lines.append(f"{pad}{'ROOT' if j == 0 else 'JOINT'} {names[j]}")
         lines.append(pad + "{")
-        lines.append(f"{pad}\tOFFSET {offset_text[j]}")
-        lines.append(f"{pad}\tCHANNELS {len(channels[j])}" + "".join(" " + c for c in channels[j]))
-        if j in site_text:
-            lines += [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {site_text[j]}", f"{pad}\t}}"]
+        lines.append(f"{pad}\tOFFSET {layout.offset_text[j]}")
+        lines.append(f"{pad}\tCHANNELS {len(layout.channels[j])}" + "".join(" " + c for c in layout.channels[j]))
+        if j in layout.site_text:
+            lines += [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {layout.site_text[j]}", f"{pad}\t}}"]
         stack.append((j, depth, True))
         stack.extend((c, depth + 1, False) for c in reversed(children.get(j, [])))
-    lines += ["MOTION", f"Frames: {num_frames}", f"Frame Time: {_fmt(1.0 / motion.fps)}"]
+    return lines
+
+
+def _motion_lines(values: np.ndarray, fps: float) -> list[str]:
+    """The MOTION section: frame count, frame time 1 / fps, and one line of values [T, C] per
+    frame with 6 decimals."""
+    lines = ["MOTION", f"Frames: {values.shape[0]}", f"Frame Time: {_fmt(1.0 / fps)}"]
     fmt = " ".join(["%.6f"] * values.shape[1])
     lines += [fmt % tuple(row) for row in (np.round(values, 6) + 0.0).tolist()]  # + 0.0: no "-0.000000"
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return lines
