@@ -54,9 +54,9 @@ def main() -> None:
     print(f"trained in {minutes:.1f} min ({result.env_steps / (minutes * 60):,.0f} env-steps/s overall, compile included)")
 
     # A fresh env and networks of the same config, to evaluate on identical starts.
-    from physanim_jax.train.loop import load_character, make_env
+    from physanim_jax.train.loop import load_source, make_env
 
-    rig, motions = load_character(config)
+    rig, motions = load_source(config)
     env = make_env(config, rig, motions)
     networks = make_trainer(env, config.ppo, 1).networks
     evaluate = make_evaluator(env, args.eval_envs, args.eval_steps)

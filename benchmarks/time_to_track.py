@@ -26,7 +26,7 @@ import yaml
 
 from physanim_jax.train.config import TrainConfig, from_dict, to_dict
 from physanim_jax.train.evaluate import EvalConfig, flat_metrics, format_table, make_tracking_evaluator, policy_actor, zero_actor
-from physanim_jax.train.loop import load_character, make_env, train
+from physanim_jax.train.loop import load_source, make_env, train
 from physanim_jax.train.networks import make_networks
 
 
@@ -79,7 +79,7 @@ def main() -> None:
     args = parser.parse_args()
 
     config = configured(args)
-    rig, motions = load_character(config)
+    rig, motions = load_source(config)
     env = make_env(config, rig, motions)  # the evaluation's own env (same ragdoll and clips)
     evaluate = make_tracking_evaluator(env, EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=args.push))
     act = policy_actor(make_networks(env.observation_size, env.action_size, config.ppo))

@@ -8,30 +8,43 @@ import logging
 import sys
 from pathlib import Path
 
-from physanim_jax.assets import DEFAULT_CHARACTER
+
+def _ragdoll_config(rig: str | None, motions: list[str], scale: float | None, overrides: list[str]):
+    """The `TrainConfig` that `physanim ragdoll RIG --motion CLIP --scale S KEY=VALUE...` names:
+    the flags fill the `rig` section, then each `rig.KEY=VALUE` or `ragdoll.KEY=VALUE` applies on
+    top, typed as `physanim train` types it (the same schema, then `from_dict`). Raises `ValueError`."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from physanim_jax.train.app import schema
+    from physanim_jax.train.config import TrainConfig, from_dict
+
+    for item in overrides:
+        section, dot, _ = item.partition("=")[0].partition(".")
+        if section not in ("rig", "ragdoll") or not dot:
+            raise ValueError(f"expected rig.KEY=VALUE or ragdoll.KEY=VALUE, got {item!r}")
+    flags = {"path": rig, "motions": motions or None, "scale": scale}
+    base = {"rig": {k: v for k, v in flags.items() if v is not None}}
+    try:
+        node = OmegaConf.merge(schema(), base, OmegaConf.from_dotlist(overrides))
+    except OmegaConfBaseException as e:  # a misspelt key or a value of the wrong type
+        raise ValueError(f"{e.full_key}: {str(e).splitlines()[0]}") from None
+    return from_dict(TrainConfig, OmegaConf.to_container(node, resolve=True))
 
 
 def _ragdoll(args: argparse.Namespace) -> int:
-    from physanim_jax.env.config import EnvConfig
-    from physanim_jax.env.observations import OBSERVATIONS
     from physanim_jax.io import atomic_write_text
-    from physanim_jax.ragdoll import RagdollConfig, build_ragdoll
+    from physanim_jax.ragdoll import build_ragdoll
     from physanim_jax.ragdoll.report import format_report
-    from physanim_jax.rig import load
+    from physanim_jax.train.loop import load_source
 
-    rig, motions = load(args.rig, args.motion, scale=args.scale)
-    overrides = {
-        "dof_threshold_deg": args.threshold,
-        "limit_margin_deg": args.margin,
-        "radius_rule": args.radius_rule,
-        "self_collision": args.self_collision,
-    }
-    config = dataclasses.replace(RagdollConfig(), **{k: v for k, v in overrides.items() if v is not None})
-    ragdoll = build_ragdoll(rig, motions, config)
-    env_config = EnvConfig()
-    observed = [ragdoll.body_names[b] for b in ragdoll.observed_bodies]
-    layout = OBSERVATIONS[env_config.observation].layout(observed, ragdoll.num_dof)
-    print(format_report(ragdoll, motions, (env_config.observation, sum(row["size"] for row in layout))))
+    files = [a for a in args.items if "=" not in a]
+    if len(files) > 1:
+        raise ValueError(f"one rig file, got {files}")
+    config = _ragdoll_config(files[0] if files else None, args.motion, args.scale, [a for a in args.items if "=" in a])
+    rig, motions = load_source(config)
+    ragdoll = build_ragdoll(rig, motions, config.ragdoll)
+    print(format_report(ragdoll, motions, config.env.observation, config.env.observed_bodies))
     if args.out:
         atomic_write_text(args.out, ragdoll.xml)
         print(f"\nWrote {args.out}")
@@ -55,8 +68,8 @@ def _export(args: argparse.Namespace) -> int:
 
 def _played(args: argparse.Namespace):
     """`play`'s result for the checkpoint, clip and span the command line names."""
-    from physanim_jax.export.policy import load_policy
-    from physanim_jax.target.play import load_motions_for, play
+    from physanim_jax.checkpoints.policy import load_policy
+    from physanim_jax.retarget.play import load_motions_for, play
 
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else None
@@ -64,7 +77,7 @@ def _played(args: argparse.Namespace):
 
 
 def _play(args: argparse.Namespace) -> int:
-    from physanim_jax.target.write import check_output, write_result
+    from physanim_jax.retarget.write import check_output, write_result
 
     check_output(args.out)
     result = _played(args)
@@ -82,11 +95,11 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from physanim_jax.target.render import check_gif, choose_gl
+    from physanim_jax.retarget.render import check_gif, choose_gl
 
     choose_gl()
     check_gif(args.out)
-    from physanim_jax.target.render import render_frames, write_gif
+    from physanim_jax.retarget.render import render_frames, write_gif
 
     result = _played(args)
     print(f"Wrote {write_gif(render_frames(result, args.width, args.height), result.simulated.fps, args.out)}")
@@ -97,9 +110,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     import json
 
     from physanim_jax.env.drecon import DReConEnv
-    from physanim_jax.export.policy import load_policy
+    from physanim_jax.checkpoints.policy import load_policy
     from physanim_jax.io import atomic_write_text
-    from physanim_jax.target.play import load_motions_for
+    from physanim_jax.retarget.play import load_motions_for
     from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, policy_actor, zero_actor
     from physanim_jax.train.metrics import EngineLog
 
@@ -145,10 +158,12 @@ def make_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     rd = sub.add_parser("ragdoll", help="generate a MuJoCo ragdoll from a rig and its clips, print its report, write its MJCF")
     rd.add_argument(
-        "rig",
-        nargs="?",
-        default=str(DEFAULT_CHARACTER),
-        help="BVH, USD (.usd/.usda/.usdc/.usdz) or DeepMimic character file (default: the bundled CMU walk)",
+        "items",
+        nargs="*",
+        metavar="RIG|KEY=VALUE",
+        help="RIG: a BVH, USD (.usd/.usda/.usdc/.usdz) or DeepMimic character file (none: the bundled CMU walk); "
+        "KEY=VALUE: a field of the ragdoll or rig section, as `physanim train` takes it (e.g. ragdoll.density=900; "
+        "every field and its default: physanim_jax.ragdoll.RagdollConfig, physanim_jax.train.RigSource)",
     )
     rd.add_argument(
         "--motion",
@@ -158,11 +173,7 @@ def make_parser() -> argparse.ArgumentParser:
         help="extra clip of the same rig (repeatable; required for DeepMimic)",
     )
     rd.add_argument("--out", metavar="XML", help="write the MJCF here")
-    rd.add_argument("--scale", type=float, help="metres per file unit (default: from the file or the skeleton's height)")
-    rd.add_argument("--threshold", type=float, help="keep an axis whose range exceeds this many degrees (default 5)")
-    rd.add_argument("--margin", type=float, help="widen each axis's limits by this many degrees per side (default 10)")
-    rd.add_argument("--radius-rule", choices=("fraction", "fixed"), help="limb capsule radius rule (default fraction)")
-    rd.add_argument("--self-collision", action="store_true", default=None, help="let ragdoll bodies collide with each other")
+    rd.add_argument("--scale", type=float, help="metres per file unit (rig.scale)")
     rd.set_defaults(func=_ragdoll)
     sub.add_parser(
         "train",
@@ -229,7 +240,14 @@ def main(argv: list[str] | None = None) -> int:
         from physanim_jax.train.app import main as train_main
 
         return train_main(argv[1:])
-    args = make_parser().parse_args(argv)
+    parser = make_parser()
+    # argparse stops filling a positional list at the first option: `ragdoll`'s KEY=VALUE items
+    # after `--out XML` come back unrecognised and are its items still.
+    args, extra = parser.parse_known_args(argv)
+    if extra and (args.command != "ragdoll" or any(e.startswith("-") for e in extra)):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if extra:
+        args.items += extra
     # orbax's read-only checkpoint notices (absl WARNINGs) are not the user's business.
     logging.getLogger("absl").setLevel(logging.ERROR)
     try:

@@ -27,17 +27,38 @@ def test_ragdoll_deepmimic_with_motion(capsys):
     assert "Ragdoll of 'humanoid3d'" in capsys.readouterr().out
 
 
-def test_ragdoll_options_change_the_ragdoll(capsys):
-    assert main(["ragdoll", "--threshold", "30"]) == 0
+def _dof(text):
+    line = next(l for l in text.splitlines() if l.startswith("| This ragdoll"))
+    return int(line.split("|")[3])
+
+
+def test_ragdoll_overrides_change_the_ragdoll(capsys):
+    assert main(["ragdoll", "ragdoll.dof_threshold_deg=30"]) == 0
     strict = capsys.readouterr().out
-    assert main(["ragdoll", "--threshold", "1"]) == 0
+    assert main(["ragdoll", "ragdoll.dof_threshold_deg=1"]) == 0
     loose = capsys.readouterr().out
+    assert _dof(strict) < _dof(loose)
 
-    def dof(text):
-        line = next(l for l in text.splitlines() if l.startswith("| This ragdoll"))
-        return int(line.split("|")[3])
 
-    assert dof(strict) < dof(loose)
+def test_ragdoll_help_points_at_the_config_instead_of_restating_defaults(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["ragdoll", "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    text = " ".join(text.split())  # argparse wraps lines
+    assert "RagdollConfig" in text and "default" not in text.replace("its default", "")
+
+
+def test_ragdoll_overrides_after_options_and_rig_keys(tmp_path, capsys):
+    # KEY=VALUE after an option still counts; the rig section takes train's keys too.
+    out = tmp_path / "r.xml"
+    rig, clip = DATA / "deepmimic/humanoid3d.txt", DATA / "deepmimic/motions/humanoid3d_walk.txt"
+    assert main(["ragdoll", f"rig.path={rig}", "--out", str(out), f"rig.motions=[{clip}]", "ragdoll.density=500"]) == 0
+    assert "Ragdoll of 'humanoid3d'" in capsys.readouterr().out
+    light = mujoco.MjModel.from_xml_path(str(out))
+    assert main(["ragdoll", str(rig), "--motion", str(clip), "--out", str(out)]) == 0
+    default = mujoco.MjModel.from_xml_path(str(out))
+    assert light.body_mass.sum() == pytest.approx(default.body_mass.sum() / 2)
 
 
 @pytest.mark.parametrize(
@@ -48,6 +69,10 @@ def test_ragdoll_options_change_the_ragdoll(capsys):
         (["ragdoll", str(DATA / "deepmimic/humanoid3d.txt")], "no animation"),
         (["ragdoll", str(DATA / "deepmimic/motions/humanoid3d_walk.txt")], "pass the character file"),
         (["ragdoll", "--out", "/no/such/folder/r.xml"], "/no/such/folder does not exist"),
+        (["ragdoll", "ragdoll.densty=900"], "ragdoll.densty: Key 'densty' not in 'RagdollConfig'"),
+        (["ragdoll", "ragdoll.density=heavy"], "ragdoll.density: Value 'heavy' of type 'str' could not be converted to Float"),
+        (["ragdoll", "ppo.num_envs=8"], "expected rig.KEY=VALUE or ragdoll.KEY=VALUE, got 'ppo.num_envs=8'"),
+        (["ragdoll", "a.bvh", "b.bvh"], "one rig file, got ['a.bvh', 'b.bvh']"),
     ],
 )
 def test_ragdoll_bad_input_is_a_clear_error(argv, message, capsys):

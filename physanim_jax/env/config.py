@@ -29,14 +29,18 @@ class RewardConfig:
     """See `fall_offset`."""
 
 
+PHYSICS_BACKENDS = ("auto", "mujoco", "mjx")
+"""The names `EnvConfig.physics` takes; `physics.make_physics` builds each one."""
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """How the simulated ragdoll is driven, observed, rewarded and ended."""
 
-    physics_dt: float = 1.0 / 120.0
-    """Physics timestep (s); overrides the ragdoll model's, and may not be coarser (`RagdollConfig.timestep`)."""
     substeps: int = 4
-    """Physics steps per control step: control runs at 1 / (physics_dt * substeps) (30 Hz)."""
+    """Physics steps per control step: control runs at 1 / (ragdoll.timestep * substeps) (30 Hz).
+    The physics timestep is the ragdoll's own (`RagdollConfig.timestep`, written in its MJCF), the
+    one its servo armature is sized for."""
     physics: str = "auto"
     """Physics backend: "mjx" (MuJoCo XLA, any JAX device), "mujoco" (MuJoCo's C engine on the
     host CPU's threads, about 10x MJX there), or "auto": "mujoco" when JAX runs on the CPU, else
@@ -77,14 +81,24 @@ class EnvConfig:
     observed_bodies: tuple[str, ...] = ()
     """Rig joint names of the observed bodies; empty: the ragdoll's hips, hands, feet and head."""
 
-    @property
-    def control_dt(self) -> float:
-        return self.physics_dt * self.substeps
-
     def __post_init__(self):
-        if self.motor not in ("absolute", "residual"):
-            raise ValueError(f"motor must be 'absolute' or 'residual', got {self.motor!r}")
-        if self.substeps < 1 or self.physics_dt <= 0:
-            raise ValueError("substeps must be >= 1 and physics_dt > 0")
+        # The registries (name -> function) import this module, for RewardConfig: imported here,
+        # when a config is checked, their keys stay the one list of names (no copy to drift).
+        from physanim_jax.env.motors import MOTORS
+        from physanim_jax.env.observations import OBSERVATIONS
+        from physanim_jax.env.rewards import REWARDS
+        from physanim_jax.env.termination import TERMINATIONS
+
+        for name, choices in (
+            ("physics", PHYSICS_BACKENDS),
+            ("reward", REWARDS),
+            ("termination", TERMINATIONS),
+            ("observation", OBSERVATIONS),
+            ("motor", MOTORS),
+        ):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"env.{name} must be one of {list(choices)}, got {getattr(self, name)!r}")
+        if self.substeps < 1:
+            raise ValueError("env.substeps must be >= 1")
         if not 0.0 < self.action_smoothing <= 1.0:
             raise ValueError("action_smoothing (beta) must be in (0, 1]")

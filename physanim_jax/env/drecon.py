@@ -19,13 +19,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 from physanim_jax.env import motors
+from physanim_jax.env.base import State
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.features import Features, features, make_body_tables, make_reference_table, reference_features
 from physanim_jax.env.observations import OBSERVATIONS
-from physanim_jax.env.physics import make_physics, with_timestep
+from physanim_jax.env.physics import make_physics
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library, make_clip_playback
@@ -33,31 +33,16 @@ from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
 
-REWARD_TERMS = ("pos", "vel", "local", "com", "drift", "fall_factor")
-TERMINATION_FLAGS = ("head_distance", "diverged")
-TRUNCATION_FLAGS = ("clip_end", "time_limit")
-
-
-class EnvState(struct.PyTreeNode):
-    """One environment's state.
-
-    physics: the backend's state (an `mjx.Data` for "mjx"); reference: the kinematic
-    controller's state; action: the smoothed action y [N_act]; obs [N_obs]; reward, done and
-    truncated (done by a truncation, not a failure) as float32 scalars; step: control steps
-    since the reset; rng: the key auto-reset draws from; metrics: named float32 scalars
-    (`reward/<term>`, `termination/<flag>`, `truncation/<flag>`).
-    """
+class EnvState(State):
+    """One environment's state: `base.State`'s fields, whose metrics are `reward/<term>`,
+    `termination/<flag>` and `truncation/<flag>`, and physics: the backend's state (an
+    `mjx.Data` for "mjx"); reference: the kinematic controller's state; action: the smoothed
+    action y [N_act]; step: control steps since the reset."""
 
     physics: Any
     reference: PlaybackState
     action: jax.Array
-    obs: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    truncated: jax.Array
     step: jax.Array
-    rng: jax.Array
-    metrics: dict
 
 
 def push_body(ragdoll: Ragdoll) -> int:
@@ -76,15 +61,14 @@ class DReConEnv:
         config: EnvConfig = EnvConfig(),
         controller: Callable[[ClipLibrary], KinematicController] = make_clip_playback,
     ):
-        if config.physics_dt > ragdoll.config.timestep * (1 + 1e-9):
-            raise ValueError(
-                f"env.physics_dt {config.physics_dt:.6g} s is coarser than the ragdoll's timestep "
-                f"{ragdoll.config.timestep:.6g} s, which its servo armature is sized for; set ragdoll.timestep too"
-            )
         self.ragdoll = ragdoll
         self.config = config
-        self.model = with_timestep(ragdoll.model, config.physics_dt)
-        self.library = make_clip_library(ragdoll, motions, config.control_dt, ground=config.ground_reference)
+        self.model = ragdoll.model
+        self.physics_dt = float(ragdoll.model.opt.timestep)
+        """Seconds per physics step: the ragdoll's own (its MJCF says it)."""
+        self.control_dt = self.physics_dt * config.substeps
+        """Seconds per control (policy) step."""
+        self.library = make_clip_library(ragdoll, motions, self.control_dt, ground=config.ground_reference)
         self.clip_names = tuple(m.name for m in motions)
         self.controller = controller(self.library)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
@@ -96,9 +80,6 @@ class DReConEnv:
         self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
         self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
         self._motor = motors.MOTORS[config.motor]
-        for name, registry in (("observation", OBSERVATIONS), ("reward", REWARDS), ("termination", TERMINATIONS)):
-            if getattr(config, name) not in registry:
-                raise ValueError(f"env.{name} {getattr(config, name)!r} is unknown; available: {sorted(registry)}")
         observation = OBSERVATIONS[config.observation]
         self._observe = observation.observe
         self._reward = REWARDS[config.reward]
@@ -133,25 +114,38 @@ class DReConEnv:
         frame, for playback), the simulated ragdoll set to its pose; `key` seeds auto-reset."""
         qpos, qvel = self.controller.pose(controller)
         ref = reference_features(self.reference, controller)
-        if self.config.motor == "absolute":
-            action = motors.absolute_initial_action(qpos[self.qpos_adr], self.lower, self.upper)
-        else:
-            action = jnp.zeros(self.action_size, jnp.float32)
+        action = self._motor.initial_action(qpos[self.qpos_adr], self.lower, self.upper)
         zero = jnp.zeros((), jnp.float32)
-        metrics = {f"reward/{t}": zero for t in REWARD_TERMS}
-        metrics |= {f"termination/{t}": zero for t in TERMINATION_FLAGS} | {f"truncation/{t}": zero for t in TRUNCATION_FLAGS}
+        # The metrics' names are what the reward and termination functions return: scored once
+        # on the reference itself, then zeroed (a state has the same metrics at every step).
+        _, metrics, _, _ = self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True))
+        metrics = jax.tree.map(jnp.zeros_like, metrics)
         return EnvState(
             physics=self.physics.init(qpos, qvel),
             reference=controller,
             action=action,
             obs=self._observe_state(ref, ref, controller, action),
             reward=zero,
-            done=zero,
+            terminated=zero,
             truncated=zero,
             step=jnp.zeros((), jnp.int32),
             rng=key,
             metrics=metrics,
         )
+
+    def _score(self, sim: Features, ref: Features, controller: PlaybackState, step: jax.Array, finite: jax.Array):
+        """(reward, metrics, failed, cut): the reward function's value and the termination
+        function's flags, and every term and flag as float32 metrics (`reward/<term>`,
+        `termination/<flag>`, `truncation/<flag>`)."""
+        cfg = self.config
+        reward, terms = self._reward(sim, ref, self.tables.head, cfg.reward_config)
+        terminated, truncated = self._terminate(
+            head_distance(sim, ref, self.tables.head), finite, self.controller.done(controller), step, cfg.max_head_distance, cfg.episode_steps
+        )
+        metrics = {f"reward/{k}": jnp.asarray(v, jnp.float32) for k, v in terms.items()}
+        metrics |= {f"termination/{k}": v.astype(jnp.float32) for k, v in terminated.items()}
+        metrics |= {f"truncation/{k}": v.astype(jnp.float32) for k, v in truncated.items()}
+        return reward, metrics, any_flag(terminated), any_flag(truncated)
 
     def step(self, state: EnvState, action: jax.Array, push: jax.Array | None = None) -> EnvState:
         """One control step: the reference moves on, the motors track it, physics runs, then score.
@@ -162,7 +156,7 @@ class DReConEnv:
         controller = self.controller.step(state.reference)
         ref_qpos, ref_qvel = self.controller.pose(controller)
         y = motors.smooth(state.action, action, cfg.action_smoothing)
-        ctrl = self._motor(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
+        ctrl = self._motor.targets(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
         if cfg.velocity_feedforward:
             # MuJoCo's servo is kp (ctrl - q) - kd qdot: shifting ctrl by (kd / kp) qdot_ref makes
             # it kp (target - q) + kd (qdot_ref - qdot), damping relative to the reference's motion.
@@ -175,22 +169,15 @@ class DReConEnv:
         # A blown-up simulation is scored as zeros and ends; it never leaks NaN into the batch.
         sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
         ref = reference_features(self.reference, controller)
-        reward, terms = self._reward(sim, ref, self.tables.head, cfg.reward_config)
         step = state.step + 1
-        terminated, truncated = self._terminate(
-            head_distance(sim, ref, self.tables.head), finite, self.controller.done(controller), step, cfg.max_head_distance, cfg.episode_steps
-        )
-        failed, cut = any_flag(terminated), any_flag(truncated)
-        metrics = {f"reward/{k}": v for k, v in terms.items()}
-        metrics |= {f"termination/{k}": v.astype(jnp.float32) for k, v in terminated.items()}
-        metrics |= {f"truncation/{k}": v.astype(jnp.float32) for k, v in truncated.items()}
+        reward, metrics, failed, cut = self._score(sim, ref, controller, step, finite)
         return EnvState(
             physics=physics,
             reference=controller,
             action=y,
             obs=jnp.where(finite, self._observe_state(sim, ref, controller, y), 0.0),
             reward=jnp.where(finite, reward, 0.0),
-            done=(failed | cut).astype(jnp.float32),
+            terminated=failed.astype(jnp.float32),
             truncated=(cut & ~failed).astype(jnp.float32),
             step=step,
             rng=state.rng,

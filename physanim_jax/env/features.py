@@ -8,6 +8,7 @@ clip frame's features by the playback's SE(2) root offset, and the character fra
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
@@ -76,17 +77,21 @@ def collider_points(c: Collider) -> np.ndarray:
     return c.pos + quat.rotate(c.quat, local)
 
 
+def observed_body_names(ragdoll: Ragdoll, names: Sequence[str] = ()) -> list[str]:
+    """The observed bodies: `names` (rig joint names, `EnvConfig.observed_bodies`), each checked
+    to be a ragdoll body, or when empty the ragdoll's own (hips, hands, feet, head)."""
+    if not names:
+        return [ragdoll.body_names[b] for b in ragdoll.observed_bodies]
+    missing = [n for n in names if n not in ragdoll.body_names]
+    if missing:
+        raise ValueError(f"observed bodies {missing} are not ragdoll bodies; bodies: {list(ragdoll.body_names)}")
+    return list(names)
+
+
 def make_body_tables(ragdoll: Ragdoll, observed_names: tuple[str, ...] = ()) -> BodyTables:
     """`BodyTables` of a ragdoll; `observed_names` (rig joint names) overrides its observed bodies."""
     model = ragdoll.model
-    names = ragdoll.body_names
-    if observed_names:
-        missing = [n for n in observed_names if n not in names]
-        if missing:
-            raise ValueError(f"observed bodies {missing} are not ragdoll bodies; bodies: {list(names)}")
-        observed = [names.index(n) for n in observed_names]
-    else:
-        observed = list(ragdoll.observed_bodies)
+    observed = [ragdoll.body_names.index(n) for n in observed_body_names(ragdoll, observed_names)]
     heads = [b for b in range(ragdoll.num_bodies) if ragdoll.topology.part[b] == "head" and b not in ragdoll.topology.parent]
     if not heads:
         raise ValueError(f"{ragdoll.rig.source}: the ragdoll has no head body (needed for DReCon's fall factor)")

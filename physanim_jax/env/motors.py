@@ -1,6 +1,13 @@
-"""Motor updates: policy action -> smoothed action -> PD targets for the ragdoll's servos."""
+"""Motor updates: policy action -> smoothed action -> PD targets for the ragdoll's servos.
+
+Each motor mode (`EnvConfig.motor`) is one `Motor` record in `MOTORS`; the env (targets, the
+reset's action) and the export sidecar (the formula text) read it, nothing restates it.
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -26,4 +33,25 @@ def absolute_initial_action(reference: jax.Array, lower: jax.Array, upper: jax.A
     return jnp.clip((reference - 0.5 * (lower + upper)) / (0.5 * (upper - lower)), -1.0, 1.0)
 
 
-MOTORS = {"absolute": absolute_targets, "residual": residual_targets}
+def zero_initial_action(reference: jax.Array, lower: jax.Array, upper: jax.Array) -> jax.Array:
+    """Zero: residual targets are then the reference pose (inside the limits)."""
+    return jnp.zeros(reference.shape, jnp.float32)
+
+
+class Motor(NamedTuple):
+    """A motor mode.
+
+    targets(y [N_act], reference [N_act], lower, upper, residual_scale) -> PD targets [N_act];
+    initial_action(reference, lower, upper) -> the smoothed action a reset starts from, the one
+    whose targets are the reference pose; formula: `targets` as text (the sidecar's
+    action.targets, for an engine to re-implement)."""
+
+    targets: Callable[[jax.Array, jax.Array, jax.Array, jax.Array, float], jax.Array]
+    initial_action: Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+    formula: str
+
+
+MOTORS = {
+    "absolute": Motor(absolute_targets, absolute_initial_action, "target = 0.5 * (lower + upper) + y * 0.5 * (upper - lower)"),
+    "residual": Motor(residual_targets, zero_initial_action, "target = clip(reference + residual_scale * y, lower, upper)"),
+}

@@ -1,6 +1,7 @@
-"""DReCon observations, and their layout as data (the export writes it beside the policy).
+"""Observations as data: each a sequence of named terms, from which one set of generic functions
+builds the vector, its layout (the named slices the export writes beside the policy) and its size.
 
-N_obs = N_dof + 15 + 12 * N_observed, in this order:
+"drecon" (DReCon's), N_obs = N_dof + 15 + 12 * N_observed, in this order:
   kinematic COM velocity (3), simulated COM velocity (3), their difference (3), desired
   horizontal velocity (2), two controller flags (2), horizontal velocity difference (2);
   per observed body: simulated position (3) and velocity (3), reference minus simulated
@@ -18,6 +19,7 @@ N_obs = 4 N_dof + 27 + 12 N_observed.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
@@ -25,99 +27,187 @@ import jax
 import jax.numpy as jnp
 
 from physanim_jax.env.features import BodyTables, Features, to_character_frame
+from physanim_jax.ragdoll.builder import Ragdoll
 
-STATS = (
-    ("kinematic_com_velocity", 3),
-    ("simulated_com_velocity", 3),
-    ("com_velocity_difference", 3),
-    ("desired_horizontal_velocity", 2),
-    ("controller_flags", 2),
-    ("horizontal_velocity_difference", 2),
-)
-BODY_QUANTITIES = (
-    ("position", 3, "simulated"),
-    ("velocity", 3, "simulated"),
-    ("position_difference", 3, "reference_minus_simulated"),
-    ("velocity_difference", 3, "reference_minus_simulated"),
-)
 
+class Inputs(NamedTuple):
+    """What a term reads: the body tables, both characters' features, the kinematic
+    controller's desired horizontal velocity [2] (world) and flags [2], and the previous
+    smoothed action [N_act]."""
+
+    tables: BodyTables
+    sim: Features
+    ref: Features
+    desired_velocity: jax.Array
+    flags: jax.Array
+    prev_action: jax.Array
+
+
+PER_HINGE = "per_hinge"
+"""A term's size when it holds one value per hinge (N_dof)."""
+
+
+class Term(NamedTuple):
+    """One named slice: `fn(inputs) -> [size]` (inside `PerBody`: `[N_observed, size]`).
+
+    size: an int, or PER_HINGE; source: "simulated", "reference_minus_simulated", or None for
+    the terms whose layout rows have never carried one (the sidecar's rows stay as they were);
+    frame: the frame its vectors are in."""
+
+    name: str
+    size: int | str
+    source: str | None
+    frame: str
+    fn: Callable[[Inputs], jax.Array]
+
+
+class PerBody(NamedTuple):
+    """Terms of every observed body, body by body: the vector holds the first body's terms in
+    order, then the second's, and so on; each row is named "<body>/<term>"."""
+
+    terms: tuple[Term, ...]
+
+
+def _term_size(term: Term, num_dof: int) -> int:
+    return num_dof if term.size == PER_HINGE else int(term.size)
+
+
+def _row(name: str, start: int, size: int, body: str | None, term: Term, per_body: bool) -> dict:
+    """A layout row, its keys in the order the sidecar has always written them."""
+    row = {"name": name, "start": start, "size": size, "body": body}
+    if per_body:
+        row["quantity"] = term.name
+    if term.source is not None:
+        row["source"] = term.source
+    row["frame"] = term.frame
+    return row
+
+
+@dataclasses.dataclass(frozen=True)
+class Observation:
+    """An observation spec: its terms, in vector order. `observe` builds the vector, `layout`
+    its rows (name, start, size, body, frame, and quantity / source where they apply), `size`
+    its length; all three read only `terms`."""
+
+    terms: tuple[Term | PerBody, ...]
+
+    def size(self, num_dof: int, num_observed: int) -> int:
+        """N_obs for a ragdoll of `num_dof` hinges observing `num_observed` bodies (no env needed)."""
+        total = 0
+        for t in self.terms:
+            if isinstance(t, PerBody):
+                total += num_observed * sum(_term_size(q, num_dof) for q in t.terms)
+            else:
+                total += _term_size(t, num_dof)
+        return total
+
+    def layout(self, body_names: Sequence[str], num_actions: int) -> list[dict]:
+        """The vector as a list of named slices, for the observed bodies `body_names` and
+        N_dof = `num_actions` (one action per hinge)."""
+        rows, start = [], 0
+        for t in self.terms:
+            named = [(body, q) for body in body_names for q in t.terms] if isinstance(t, PerBody) else [(None, t)]
+            for body, term in named:
+                size = _term_size(term, num_actions)
+                rows.append(_row(term.name if body is None else f"{body}/{term.name}", start, size, body, term, body is not None))
+                start += size
+        return rows
+
+    def observe(self, tables: BodyTables, sim: Features, ref: Features, desired_velocity: jax.Array, flags: jax.Array, prev_action: jax.Array) -> jax.Array:
+        """The observation [N_obs] (see the module doc). `desired_velocity` is horizontal, world.
+
+        Each term's value is checked against its declared size while tracing, so the vector
+        and `layout` cannot drift apart."""
+        x = Inputs(tables, sim, ref, desired_velocity, flags, prev_action)
+        num_dof, num_observed = tables.qpos_adr.shape[0], tables.observed.shape[0]
+        parts = []
+        for t in self.terms:
+            if isinstance(t, PerBody):
+                values = [_checked(q, q.fn(x), (num_observed, _term_size(q, num_dof))) for q in t.terms]
+                parts.append(jnp.concatenate(values, axis=-1).reshape(-1))
+            else:
+                parts.append(_checked(t, t.fn(x), (_term_size(t, num_dof),)))
+        return jnp.concatenate(parts)
+
+    def term(self, name: str) -> Term:
+        """The term called `name` (a `PerBody` term by its own name, e.g. "position")."""
+        for t in self.terms:
+            for term in t.terms if isinstance(t, PerBody) else (t,):
+                if term.name == name:
+                    return term
+        raise KeyError(f"no observation term {name!r}")
+
+
+def _checked(term: Term, value: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    if value.shape != shape:
+        raise ValueError(f"observation term {term.name!r} computed shape {value.shape}, its spec says {shape}")
+    return value
+
+
+# ----- The terms -----
+
+
+def _velocity(f: Features, v: jax.Array) -> jax.Array:
+    return to_character_frame(f, v, positions=False)
+
+
+def _com_velocity(f: Features) -> jax.Array:
+    return _velocity(f, f.com_vel)
+
+
+def _desired(x: Inputs) -> jax.Array:
+    """The desired horizontal velocity in the reference's character frame [2]."""
+    return _velocity(x.ref, jnp.concatenate([x.desired_velocity, jnp.zeros(1)]))[:2]
+
+
+def _body_positions(f: Features, x: Inputs) -> jax.Array:
+    return to_character_frame(f, f.body_pos[x.tables.observed], positions=True)
+
+
+def _body_velocities(f: Features, x: Inputs) -> jax.Array:
+    return _velocity(f, f.body_vel[x.tables.observed])
+
+
+def _difference(quantity: Callable[[Features, Inputs], jax.Array]) -> Callable[[Inputs], jax.Array]:
+    """Reference minus simulated, each in its own character frame."""
+    return lambda x: quantity(x.ref, x) - quantity(x.sim, x)
+
+
+def _heading_difference(x: Inputs) -> jax.Array:
+    d = x.ref.heading - x.sim.heading
+    return jnp.stack([jnp.sin(d), jnp.cos(d)])
+
+
+SIM, REF_MINUS_SIM = "simulated", "reference_minus_simulated"
+
+DRECON_TERMS = (
+    # DReCon's shared quantities carry no source in their rows (they never have).
+    Term("kinematic_com_velocity", 3, None, "character", lambda x: _com_velocity(x.ref)),
+    Term("simulated_com_velocity", 3, None, "character", lambda x: _com_velocity(x.sim)),
+    Term("com_velocity_difference", 3, None, "character", lambda x: _com_velocity(x.ref) - _com_velocity(x.sim)),
+    Term("desired_horizontal_velocity", 2, None, "character", _desired),
+    Term("controller_flags", 2, None, "character", lambda x: x.flags),
+    Term("horizontal_velocity_difference", 2, None, "character", lambda x: _desired(x) - _com_velocity(x.sim)[:2]),
+    PerBody((
+        Term("position", 3, SIM, "character", lambda x: _body_positions(x.sim, x)),
+        Term("velocity", 3, SIM, "character", lambda x: _body_velocities(x.sim, x)),
+        Term("position_difference", 3, REF_MINUS_SIM, "character", _difference(_body_positions)),
+        Term("velocity_difference", 3, REF_MINUS_SIM, "character", _difference(_body_velocities)),
+    )),
+    Term("previous_smoothed_actions", PER_HINGE, None, "action", lambda x: x.prev_action),
+)  # fmt: skip
 
 POSE_TERMS = (
-    # name, size (None: one per hinge), source, frame
-    ("simulated_root_up", 3, "simulated", "root"),
-    ("simulated_root_height", 1, "simulated", "world"),
-    ("simulated_root_angular_velocity", 3, "simulated", "character"),
-    ("simulated_hinge_angles", None, "simulated", "joint"),
-    ("simulated_hinge_velocities", None, "simulated", "joint"),
-    ("hinge_angle_difference", None, "reference_minus_simulated", "joint"),
-    ("reference_com_offset", 3, "reference_minus_simulated", "simulated_character"),
-    ("heading_difference", 2, "reference_minus_simulated", "sin_cos"),
-)
+    Term("simulated_root_up", 3, SIM, "root", lambda x: x.sim.local_rot[0][2]),  # world z in the root's frame: R^T e_z
+    Term("simulated_root_height", 1, SIM, "world", lambda x: x.sim.body_pos[0, 2:3]),
+    Term("simulated_root_angular_velocity", 3, SIM, "character", lambda x: _velocity(x.sim, x.sim.root_ang_vel)),
+    Term("simulated_hinge_angles", PER_HINGE, SIM, "joint", lambda x: x.sim.hinge_pos),
+    Term("simulated_hinge_velocities", PER_HINGE, SIM, "joint", lambda x: x.sim.hinge_vel),
+    Term("hinge_angle_difference", PER_HINGE, REF_MINUS_SIM, "joint", lambda x: x.ref.hinge_pos - x.sim.hinge_pos),
+    # DReCon's differences compare each character in its own frame, which hides how far the
+    # reference has walked away; these two say it, so the policy can close the gap.
+    Term("reference_com_offset", 3, REF_MINUS_SIM, "simulated_character", lambda x: to_character_frame(x.sim, x.ref.com, positions=True)),
+    Term("heading_difference", 2, REF_MINUS_SIM, "sin_cos", _heading_difference),
+)  # fmt: skip
 
-
-def drecon_layout(body_names: Sequence[str], num_actions: int) -> list[dict]:
-    """The observation vector as a list of named slices: name, start, size, body, frame."""
-    rows, start = [], 0
-    for name, size in STATS:
-        rows.append({"name": name, "start": start, "size": size, "body": None, "frame": "character"})
-        start += size
-    for body in body_names:
-        for name, size, source in BODY_QUANTITIES:
-            rows.append({"name": f"{body}/{name}", "start": start, "size": size, "body": body, "quantity": name, "source": source, "frame": "character"})
-            start += size
-    rows.append({"name": "previous_smoothed_actions", "start": start, "size": num_actions, "body": None, "frame": "action"})
-    return rows
-
-
-def drecon_observation(tables: BodyTables, sim: Features, ref: Features, desired_velocity: jax.Array, flags: jax.Array, prev_action: jax.Array) -> jax.Array:
-    """The DReCon observation [N_obs] (see the module doc). `desired_velocity` is horizontal, world."""
-    v_ref = to_character_frame(ref, ref.com_vel, positions=False)
-    v_sim = to_character_frame(sim, sim.com_vel, positions=False)
-    desired = to_character_frame(ref, jnp.concatenate([desired_velocity, jnp.zeros(1)]), positions=False)[:2]
-    obs_ids = tables.observed
-    p_sim = to_character_frame(sim, sim.body_pos[obs_ids], positions=True)
-    u_sim = to_character_frame(sim, sim.body_vel[obs_ids], positions=False)
-    p_ref = to_character_frame(ref, ref.body_pos[obs_ids], positions=True)
-    u_ref = to_character_frame(ref, ref.body_vel[obs_ids], positions=False)
-    per_body = jnp.concatenate([p_sim, u_sim, p_ref - p_sim, u_ref - u_sim], axis=-1).reshape(-1)
-    return jnp.concatenate([v_ref, v_sim, v_ref - v_sim, desired, flags, desired - v_sim[:2], per_body, prev_action])
-
-
-def pose_layout(body_names: Sequence[str], num_actions: int) -> list[dict]:
-    """`drecon_layout` followed by `POSE_TERMS`."""
-    rows = drecon_layout(body_names, num_actions)
-    start = rows[-1]["start"] + rows[-1]["size"]
-    for name, size, source, frame in POSE_TERMS:
-        size = num_actions if size is None else size
-        rows.append({"name": name, "start": start, "size": size, "body": None, "source": source, "frame": frame})
-        start += size
-    return rows
-
-
-def pose_observation(tables: BodyTables, sim: Features, ref: Features, desired_velocity: jax.Array, flags: jax.Array, prev_action: jax.Array) -> jax.Array:
-    """`drecon_observation` followed by the simulated pose (`POSE_TERMS`, in that order)."""
-    root_rot = sim.local_rot[0]  # the root's world rotation
-    extra = [
-        root_rot[2],  # world z in the root's frame: R^T e_z
-        sim.body_pos[0, 2:3],
-        to_character_frame(sim, sim.root_ang_vel, positions=False),
-        sim.hinge_pos,
-        sim.hinge_vel,
-        ref.hinge_pos - sim.hinge_pos,
-        # DReCon's differences compare each character in its own frame, which hides how far the
-        # reference has walked away; these two say it, so the policy can close the gap.
-        to_character_frame(sim, ref.com, positions=True),
-        jnp.stack([jnp.sin(ref.heading - sim.heading), jnp.cos(ref.heading - sim.heading)]),
-    ]
-    return jnp.concatenate([drecon_observation(tables, sim, ref, desired_velocity, flags, prev_action), *extra])
-
-
-class Observation(NamedTuple):
-    """An observation: `observe(tables, sim, ref, desired_velocity, flags, prev_action) -> [N_obs]`
-    and `layout(observed body names, N_act) -> rows` describing the same vector."""
-
-    observe: Callable[..., jax.Array]
-    layout: Callable[[Sequence[str], int], list[dict]]
-
-
-OBSERVATIONS = {"drecon": Observation(drecon_observation, drecon_layout), "drecon_pose": Observation(pose_observation, pose_layout)}
+OBSERVATIONS = {"drecon": Observation(DRECON_TERMS), "drecon_pose": Observation(DRECON_TERMS + POSE_TERMS)}

@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from physanim_jax.env.config import PHYSICS_BACKENDS
+
 if TYPE_CHECKING:
     from mujoco import mjx
 
@@ -88,13 +90,6 @@ class Physics(NamedTuple):
     qpos: Callable[[Any], jax.Array]
     qvel: Callable[[Any], jax.Array]
     diverged: Callable[[Any], jax.Array]
-
-
-def with_timestep(model: mujoco.MjModel, dt: float) -> mujoco.MjModel:
-    """A copy of `model` stepping at `dt` seconds."""
-    model = copy.deepcopy(model)
-    model.opt.timestep = dt
-    return model
 
 
 def default_backend() -> str:
@@ -276,4 +271,4 @@ def make_physics(name: str, model: mujoco.MjModel, substeps: int, nthread: int |
         return make_mjx_physics(model, substeps)
     if name == "mujoco":
         return make_mujoco_physics(model, substeps, nthread)
-    raise ValueError(f"unknown physics backend {name!r}; available: 'auto', 'mjx', 'mujoco'")
+    raise ValueError(f"unknown physics backend {name!r}; available: {list(PHYSICS_BACKENDS)}")

@@ -1,4 +1,4 @@
-"""Training wrappers around an unbatched env with `reset(key)` / `step(state, action)`.
+"""Training wrappers around an unbatched `base.Env`.
 
 The stack is fixed: `AutoReset(env)`, then `Batched` (vmap) on the outside.
 """
@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 class AutoReset:
     """Restarts finished episodes inside `step`, from a fresh `reset` (a new random clip and
-    frame), never from one cached state. The finished step's reward, done, truncated and
+    frame), never from one cached state. The finished step's reward, terminated, truncated and
     metrics are kept, so the learner sees the episode end; everything else is the new episode's.
     """
 
@@ -33,7 +33,7 @@ class AutoReset:
         def pick(new, old):
             return jnp.where(jnp.reshape(done, (1,) * jnp.ndim(old)) if jnp.ndim(old) else done, new, old)
 
-        restarted = fresh.replace(reward=state.reward, done=state.done, truncated=state.truncated, metrics=state.metrics)
+        restarted = fresh.replace(reward=state.reward, terminated=state.terminated, truncated=state.truncated, metrics=state.metrics)
         return jax.tree.map(pick, restarted, state).replace(rng=key)
 
 

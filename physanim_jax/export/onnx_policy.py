@@ -4,7 +4,7 @@ Built node by node with `onnx.helper` from the trained arrays (no tracing, no co
 only operators every engine runtime has: Sub, Div, Clip, Gemm, Elu/Tanh/Relu/Sigmoid, Mul and
 Identity. Opset 15 and IR version 8, so Unity Sentis / Inference Engine and Unreal NNE load it.
 
-Flavours:
+Flavours (their input and output names are `GRAPH_IO`'s, which the sidecar reads too):
 - "mlagents": Unity ML-Agents' contract. Input `obs_0` [batch, N_obs]; outputs
   `version_number` [1] = 3, `memory_size` [1] = 0, `continuous_actions` [batch, N_act],
   `continuous_action_output_shape` [1] = N_act and `deterministic_continuous_actions`
@@ -16,19 +16,55 @@ Flavours:
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from physanim_jax.train import normalizer as norm_lib
+from physanim_jax.train.activations import ACTIVATIONS
 from physanim_jax.train.config import PPOConfig
 
 OPSET = 15
 IR_VERSION = 8
-FLAVOURS = ("mlagents", "plain")
 ML_AGENTS_API_VERSION = 3.0
+
+
+class Output(NamedTuple):
+    """One graph output. constant: None for the action [batch, N_act], else its value [1] as a
+    function of N_act."""
+
+    name: str
+    constant: Callable[[int], float] | None = None
+
+
+class GraphIO(NamedTuple):
+    """A flavour's names, read by the graph writer and the sidecar: input [batch, N_obs]; outputs
+    in the graph's order; action: the output the clipped mean is written to (the other action
+    outputs are copies of it)."""
+
+    input: str
+    outputs: tuple[Output, ...]
+    action: str
+
+
+GRAPH_IO = {
+    "mlagents": GraphIO(
+        "obs_0",
+        (
+            Output("version_number", lambda n_act: ML_AGENTS_API_VERSION),
+            Output("memory_size", lambda n_act: 0.0),
+            Output("continuous_actions"),
+            Output("continuous_action_output_shape", float),
+            Output("deterministic_continuous_actions"),
+        ),
+        "deterministic_continuous_actions",
+    ),
+    "plain": GraphIO("obs", (Output("actions"),), "actions"),
+}
+FLAVOURS = tuple(GRAPH_IO)
 
 
 def _dense_layers(mlp_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -57,7 +93,8 @@ def policy_to_onnx(
         inits.append(numpy_helper.from_array(np.asarray(value, np.float32), key))
         return key
 
-    x_in = "obs_0" if flavour == "mlagents" else "obs"
+    io = GRAPH_IO[flavour]
+    x_in = io.input
     x = x_in
     if config.normalize_observations:
         mean = np.asarray(normalizer.mean, np.float32)
@@ -78,28 +115,19 @@ def policy_to_onnx(
         x = out
         if i < len(layers) - 1:
             x = _activation(nodes, config.activation, x, f"act{i}")
-    action = "deterministic_continuous_actions" if flavour == "mlagents" else "actions"
-    nodes.append(helper.make_node("Clip", [x, const("action_low", -1.0), const("action_high", 1.0)], [action]))
-
-    batch = "batch"
-    outputs = [helper.make_tensor_value_info(action, TensorProto.FLOAT, [batch, n_act])]
-    if flavour == "mlagents":
-        nodes.append(helper.make_node("Identity", [action], ["continuous_actions"]))
-        for key, value in (
-            ("version_number", ML_AGENTS_API_VERSION),
-            ("memory_size", 0.0),
-            ("continuous_action_output_shape", float(n_act)),
-        ):
-            nodes.append(helper.make_node("Identity", [const(f"{key}_value", [value])], [key]))
-        outputs = [
-            helper.make_tensor_value_info("version_number", TensorProto.FLOAT, [1]),
-            helper.make_tensor_value_info("memory_size", TensorProto.FLOAT, [1]),
-            helper.make_tensor_value_info("continuous_actions", TensorProto.FLOAT, [batch, n_act]),
-            helper.make_tensor_value_info("continuous_action_output_shape", TensorProto.FLOAT, [1]),
-            outputs[0],
-        ]
+    nodes.append(helper.make_node("Clip", [x, const("action_low", -1.0), const("action_high", 1.0)], [io.action]))
+    # The copies of the action first, then the constants (the order the graph has always had).
+    for o in io.outputs:
+        if o.constant is None and o.name != io.action:
+            nodes.append(helper.make_node("Identity", [io.action], [o.name]))
+    for o in io.outputs:
+        if o.constant is not None:
+            nodes.append(helper.make_node("Identity", [const(f"{o.name}_value", [o.constant(n_act)])], [o.name]))
+    outputs = [
+        helper.make_tensor_value_info(o.name, TensorProto.FLOAT, ["batch", n_act] if o.constant is None else [1]) for o in io.outputs
+    ]
     graph = helper.make_graph(
-        nodes, name, [helper.make_tensor_value_info(x_in, TensorProto.FLOAT, [batch, n_obs])], outputs, initializer=inits
+        nodes, name, [helper.make_tensor_value_info(x_in, TensorProto.FLOAT, ["batch", n_obs])], outputs, initializer=inits
     )
     model = helper.make_model(graph, producer_name="physanim-jax", opset_imports=[helper.make_opsetid("", OPSET)])
     model.ir_version = IR_VERSION
@@ -108,14 +136,10 @@ def policy_to_onnx(
 
 
 def _activation(nodes: list, name: str, x: str, out: str) -> str:
-    if name == "elu":
-        nodes.append(helper.make_node("Elu", [x], [out], alpha=1.0))
-    elif name == "tanh":
-        nodes.append(helper.make_node("Tanh", [x], [out]))
-    elif name == "relu":
-        nodes.append(helper.make_node("Relu", [x], [out]))
-    elif name == "swish":  # x * sigmoid(x): opset 15 has no Swish
-        nodes += [helper.make_node("Sigmoid", [x], [f"{out}_gate"]), helper.make_node("Mul", [x, f"{out}_gate"], [out])]
-    else:
+    """Append the ONNX nodes of activation `name` (`train.activations`) from `x` to `out`."""
+    if name not in ACTIVATIONS:
         raise ValueError(f"no ONNX mapping for activation {name!r}")
+    for node in ACTIVATIONS[name].onnx:
+        inputs = [x if i == "x" else f"{out}_{i}" for i in node.inputs]
+        nodes.append(helper.make_node(node.op, inputs, [f"{out}_{node.output}" if node.output else out], **dict(node.attributes)))
     return out

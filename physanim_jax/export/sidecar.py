@@ -5,17 +5,13 @@ observation layout is the env's own `observation_layout`, never re-described by 
 from __future__ import annotations
 
 from physanim_jax.env.config import EnvConfig
+from physanim_jax.env.motors import MOTORS
+from physanim_jax.export.onnx_policy import GRAPH_IO
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
 from physanim_jax.train.config import PPOConfig
 
 SIDECAR_VERSION = 1
-
-MOTOR_FORMULAS = {
-    "absolute": "target = 0.5 * (lower + upper) + y * 0.5 * (upper - lower)",
-    "residual": "target = clip(reference + residual_scale * y, lower, upper)",
-}
-
 
 SERVO_FORMULAS = {
     False: "torque = clip(kp * (target - q) - kd * qdot, -force_limit, force_limit) (MuJoCo's position actuator)",
@@ -32,13 +28,11 @@ def make_sidecar(
     ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConfig, onnx_file: str, flavour: str, step: int
 ) -> dict:
     """The sidecar as a JSON-able dict (see the module doc)."""
+    physics_dt = float(ragdoll.model.opt.timestep)  # the ragdoll's MJCF states the trained step
     topo = ragdoll.topology
     names = ragdoll.body_names
-    io = (
-        {"input": "obs_0", "outputs": ["version_number", "memory_size", "continuous_actions", "continuous_action_output_shape", "deterministic_continuous_actions"], "action_output": "deterministic_continuous_actions"}
-        if flavour == "mlagents"
-        else {"input": "obs", "outputs": ["actions"], "action_output": "actions"}
-    )  # fmt: skip
+    graph = GRAPH_IO[flavour]
+    io = {"input": graph.input, "outputs": [o.name for o in graph.outputs], "action_output": graph.action}
     actions = []
     for h, (b, axis) in enumerate(zip(ragdoll.hinge_body, ragdoll.hinge_axis, strict=True)):
         actions.append({
@@ -79,7 +73,7 @@ def make_sidecar(
             "quaternion": "w, x, y, z",
             "frames": "see observation.layout[].frame",
         },
-        "timing": {"physics_dt": env.physics_dt, "substeps": env.substeps, "control_dt": env.control_dt},
+        "timing": {"physics_dt": physics_dt, "substeps": env.substeps, "control_dt": physics_dt * env.substeps},
         "observation": {
             "size": character["observation_size"],
             "layout": character["observation_layout"],
@@ -94,7 +88,7 @@ def make_sidecar(
             "smoothing": {"beta": env.action_smoothing, "formula": "y = beta * action + (1 - beta) * y_previous"},
             "motor": env.motor,
             "residual_scale": env.residual_scale,
-            "targets": MOTOR_FORMULAS[env.motor],
+            "targets": MOTORS[env.motor].formula,
             "servo": SERVO_FORMULAS[env.velocity_feedforward],
             "layout": actions,
         },

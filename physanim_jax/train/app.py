@@ -1,8 +1,15 @@
 """The Hydra application behind `experiments/train.py` and `physanim train`.
 
-The YAML in the repository's `configs/` mirrors `TrainConfig` (one group per section: rig,
-ragdoll, env, ppo, experiment) and is checked against it: the dataclass is registered as the
-schema, so a misspelt key or a wrong type is an error before anything runs.
+The YAML ships inside the package, in `physanim_jax/configs/` (a checkout's top-level `configs/`
+is a link to it: one copy, two paths), so an installed wheel trains as an editable checkout
+does. It mirrors `TrainConfig` (one group per section: rig, ragdoll, env, ppo, experiment) and
+is checked against it: the dataclass is registered as the schema, so a misspelt key or a wrong
+type is an error before anything runs.
+
+Your own presets: run from a folder holding `configs/<group>/<name>.yaml` (e.g.
+`configs/ppo/big.yaml`, only the keys it changes) and `ppo=big` selects it. That folder is
+appended to Hydra's search path, so a preset named like a bundled one is not used: give it a
+name of its own.
 """
 
 from __future__ import annotations
@@ -11,8 +18,11 @@ import math
 import sys
 from pathlib import Path
 
-CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
-"""The repository's configs/ (this package is used from a checkout: `pip install -e .`)."""
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+"""The bundled configs (package data: `physanim_jax/configs/`, installed with the package)."""
+
+USER_CONFIG_DIR = Path("configs")
+"""The working folder's own presets, searched after the bundled ones when the folder exists."""
 
 
 def _task(cfg) -> float:
@@ -25,8 +35,9 @@ def _task(cfg) -> float:
     from physanim_jax.checkpoints import CheckpointError, quiet_teardown
     from physanim_jax.rig import RigImportError
 
-    config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
     try:
+        # Inside the try: a value the dataclass refuses (an unknown reward, say) is the same one line.
+        config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
         result = train(config, HydraConfig.get().runtime.output_dir)
     except (RigImportError, CheckpointError, OSError, ValueError) as e:
         # The same one line and exit status as every other command, not Hydra's traceback.
@@ -79,19 +90,32 @@ def schema():
     return node
 
 
+def user_search_path(argv: list[str]) -> list[str]:
+    """The Hydra override that appends the working folder's `configs/` to the search path, when
+    it has one of its own (a checkout's root has the bundled one itself) and `argv` sets none."""
+    user = USER_CONFIG_DIR.resolve()
+    if not user.is_dir() or user == CONFIG_DIR or any(a.lstrip("+~").startswith("hydra.searchpath=") for a in argv):
+        return []
+    shadowed = sorted(str(p.relative_to(user)) for p in user.rglob("*.yaml") if (CONFIG_DIR / p.relative_to(user)).is_file())
+    if shadowed:
+        print(
+            f"physanim train: warning: {', '.join(shadowed)} in {user} not used: the bundled presets of those names come first",
+            file=sys.stderr,
+        )
+    quoted = str(user).replace("'", "\\'")  # Hydra's quoted strings escape only quotes
+    return [f"hydra.searchpath=['file://{quoted}']"]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run Hydra on `argv` (default: the process's arguments), e.g. `experiment=smoke -m ppo.learning_rate=1e-4,3e-4`."""
     import hydra
     from hydra.core.config_store import ConfigStore
 
     if not (CONFIG_DIR / "train.yaml").is_file():
-        print(
-            f"physanim train: error: {CONFIG_DIR / 'train.yaml'} not found; run from a checkout installed with `pip install -e .`",
-            file=sys.stderr,
-        )
+        print(f"physanim train: error: {CONFIG_DIR / 'train.yaml'} not found (the package was installed without its configs)", file=sys.stderr)
         return 2
     ConfigStore.instance().store(name="train_schema", node=schema())
-    if argv is not None:
-        sys.argv = [sys.argv[0], *argv]
+    argv = sys.argv[1:] if argv is None else list(argv)
+    sys.argv = [sys.argv[0], *argv, *user_search_path(argv)]
     hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")(_task)()
     return 0

@@ -15,6 +15,7 @@ from typing import Any
 
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.ragdoll.config import RagdollConfig
+from physanim_jax.train.activations import ACTIVATIONS as ACTIVATION_TABLE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +108,8 @@ class PPOConfig:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
 
 
-ACTIVATIONS = ("elu", "tanh", "relu", "swish")
+ACTIVATIONS = tuple(ACTIVATION_TABLE)
+"""The activation names `PPOConfig` accepts: the keys of `train.activations.ACTIVATIONS`."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -59,7 +59,7 @@ def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
 
 def failure(state) -> jax.Array:
     """1.0 where a step ended its episode by a failure (not a truncation), else 0.0."""
-    return state.done * (1.0 - state.truncated)
+    return state.terminated
 
 
 def zero_action(action_size: int) -> Callable:
@@ -200,14 +200,13 @@ def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callab
     """`evaluate(act, params, seed=0) -> {clip name: figures}` on `env` (a DReConEnv) for
     `act(params, obs [E, N_obs]) -> actions` (see `make_tracking_rollout`); built once, so a
     training run re-evaluates new parameters without recompiling. The figures: starts (episodes),
-    survival (fraction that reach the horizon or the clip end without
     starts (episodes), survival (fraction that reach the horizon or the clip end without
     failing), seconds_survived {mean, min}, position_error_cm {mean, p95} (all ragdoll bodies,
     sim vs reference, world frame), joint_error_deg {mean} (hinge angles), root_drift_cm {mean,
     max} (horizontal), push_survival (survival of the same starts pushed; None without pushes).
     Means are over episodes of each episode's mean over the frames it survives; p95 over all
     those frames. Deterministic given `seed` (it only draws the push directions)."""
-    dt = env.config.control_dt
+    dt = env.control_dt
     steps = max(int(round(config.horizon_seconds / dt)), 1)
     starts = start_states(env.library, config.starts)
     rollout = make_tracking_rollout(env, starts, steps, step)

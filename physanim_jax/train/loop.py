@@ -21,23 +21,20 @@ from typing import NamedTuple
 import jax
 
 from physanim_jax.assets import DEFAULT_CHARACTER
+from physanim_jax.character import Character
 from physanim_jax.checkpoints import Checkpointer, CheckpointError
 from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.io import atomic_write_text
-from physanim_jax.ragdoll.builder import Ragdoll, build_ragdoll
+from physanim_jax.ragdoll.builder import build_ragdoll
 from physanim_jax.rig.loaders import load
-from physanim_jax.rig.serialize import motion_from_dict, motion_to_dict, rig_from_dict, rig_to_dict
 from physanim_jax.rig.skeleton import Motion, Rig
 from physanim_jax.train.config import TrainConfig, to_dict
 from physanim_jax.train.evaluate import EvalConfig, flat_metrics, make_tracking_evaluator, policy_actor
 from physanim_jax.train.metrics import EngineLog, MetricsLogger, Progress
 from physanim_jax.train.ppo import TrainState, make_trainer, state_shardings
 
-CHARACTER_VERSION = 1
-"""Bumped when the checkpoint's "character" item changes meaning."""
 
-
-def load_character(config: TrainConfig) -> tuple[Rig, list[Motion]]:
+def load_source(config: TrainConfig) -> tuple[Rig, list[Motion]]:
     """The rig and clips `config.rig` names (the bundled CMU walk when its path is None)."""
     src = config.rig
     return load(src.path or DEFAULT_CHARACTER, src.motions, scale=src.scale)
@@ -46,54 +43,6 @@ def load_character(config: TrainConfig) -> tuple[Rig, list[Motion]]:
 def make_env(config: TrainConfig, rig: Rig, motions: Sequence[Motion]) -> DReConEnv:
     """The DReCon environment of `config` for this character (builds its ragdoll)."""
     return DReConEnv(build_ragdoll(rig, motions, config.ragdoll), motions, config.env)
-
-
-def character_description(env: DReConEnv, rig: Rig, motions: Sequence[Motion]) -> dict:
-    """What a checkpoint stores to rebuild `env` and export its policy with no other file."""
-    return {
-        "version": CHARACTER_VERSION,
-        "rig": rig_to_dict(rig),
-        "motions": [motion_to_dict(m) for m in motions],
-        "ragdoll_xml": env.ragdoll.xml,
-        "observation_size": env.observation_size,
-        "action_size": env.action_size,
-        "observation_layout": env.observation_layout,
-        "action_names": list(env.ragdoll.hinge_names),
-        "control_dt": env.config.control_dt,
-    }
-
-
-def rebuild_character(
-    character: dict, config: TrainConfig, where: str | os.PathLike = "checkpoint"
-) -> tuple[Ragdoll, list[Motion]]:
-    """A checkpoint's ragdoll and clips, parsed once from its stored character. The rebuilt
-    ragdoll must match the stored MJCF exactly, or the policy would drive a different body;
-    anything malformed is a `CheckpointError` naming `where`."""
-    if character.get("version") != CHARACTER_VERSION:
-        raise CheckpointError(
-            where, f"character description version {character.get('version')!r}, this version reads {CHARACTER_VERSION}"
-        )
-    try:
-        rig = rig_from_dict(character["rig"])
-        motions = [motion_from_dict(m) for m in character["motions"]]
-    except Exception as e:  # any malformed field: KeyError, TypeError, ValueError...
-        raise CheckpointError(where, f"its stored rig or clips are malformed ({type(e).__name__}: {e})") from e
-    if not motions:
-        raise CheckpointError(where, "its character description has no clips")
-    ragdoll = build_ragdoll(rig, motions, config.ragdoll)
-    if ragdoll.xml != character["ragdoll_xml"]:
-        raise CheckpointError(
-            where, "the ragdoll rebuilt from the stored rig differs from the stored one (another physanim-jax version?)"
-        )
-    return ragdoll, motions
-
-
-def env_from_character(
-    character: dict, config: TrainConfig, where: str | os.PathLike = "checkpoint"
-) -> tuple[DReConEnv, Rig, list[Motion]]:
-    """A checkpoint's environment, rebuilt from its stored character (see `rebuild_character`)."""
-    ragdoll, motions = rebuild_character(character, config, where)
-    return DReConEnv(ragdoll, motions, config.env), ragdoll.rig, motions
 
 
 class TrainResult(NamedTuple):
@@ -144,12 +93,12 @@ def train(
     lead = jax.process_index() == 0
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    rig, motions = load_character(config)
+    rig, motions = load_source(config)
     env = make_env(config, rig, motions)
     batch = ppo.batch_size
     num_iterations = max(math.ceil(exp.total_env_steps / batch), 1)
     trainer = make_trainer(env, ppo, num_iterations)
-    character = character_description(env, rig, motions)
+    character = Character.of(env, motions).to_dict()
     config_dict = to_dict(config)
     if lead:
         atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2) + "\n")

@@ -16,14 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from physanim_jax.train import normalizer
+from physanim_jax.train.activations import ACTIVATIONS
 from physanim_jax.train.config import PPOConfig
 
-ACTIVATION_FNS: dict[str, Callable[[jax.Array], jax.Array]] = {
-    "elu": nn.elu,
-    "tanh": jnp.tanh,
-    "relu": nn.relu,
-    "swish": nn.swish,
-}
+ACTIVATION_FNS: dict[str, Callable[[jax.Array], jax.Array]] = {name: a.fn for name, a in ACTIVATIONS.items()}
+"""The JAX function of each activation, read from `activations.ACTIVATIONS` (kept for its callers)."""
 
 
 class MLP(nn.Module):
@@ -36,7 +33,7 @@ class MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        act = ACTIVATION_FNS[self.activation]
+        act = ACTIVATIONS[self.activation].fn
         for i, h in enumerate(self.hidden):
             x = act(nn.Dense(h, kernel_init=nn.initializers.orthogonal(np.sqrt(2.0)), name=f"hidden_{i}")(x))
         return nn.Dense(self.out, kernel_init=nn.initializers.orthogonal(self.out_scale), name="out")(x)

@@ -23,6 +23,7 @@ import optax
 from flax import struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from physanim_jax.env.base import Env
 from physanim_jax.env.wrappers import AutoReset, Batched
 from physanim_jax.train import losses, normalizer
 from physanim_jax.train import networks as nets
@@ -119,9 +120,8 @@ def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
     )
 
 
-def make_trainer(env, config: PPOConfig, num_iterations: int) -> Trainer:
-    """PPO on `env` (an unbatched env with `reset(key)` / `step(state, action)`, such as
-    `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length."""
+def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
+    """PPO on `env` (an unbatched `base.Env`, such as `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length."""
     batched = Batched(AutoReset(env))
     networks = nets.make_networks(env.observation_size, env.action_size, config)
     optimizer = make_optimizer(config, num_iterations)
@@ -155,7 +155,7 @@ def make_trainer(env, config: PPOConfig, num_iterations: int) -> Trainer:
                 action=action,
                 log_prob=nets.gaussian_log_prob(mean, log_std, action),
                 reward=nxt.reward,
-                termination=nxt.done * (1.0 - nxt.truncated),
+                termination=nxt.terminated,
                 truncation=nxt.truncated,
                 metrics=nxt.metrics,
                 episode_return=ep_ret,

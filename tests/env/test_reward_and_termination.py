@@ -35,7 +35,7 @@ def reference_pose(cmu_env):
     return controller, qpos, qvel
 
 
-def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose):
+def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose, cmu_env):
     controller, qpos, qvel = reference_pose
     reward, terms, dist, obs = scorer(qpos, qvel, controller)
     assert float(reward) == pytest.approx(5.0, abs=1e-4)  # four DReCon terms and the drift term
@@ -43,13 +43,23 @@ def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose):
         assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
     assert float(dist) < 1e-5
     n_dof = 42
+    rows = {r["name"]: r for r in cmu_env.observation_layout}
+
+    def part(row):
+        return np.asarray(obs[row["start"] : row["start"] + row["size"]])
+
     # The reference-minus-simulated slices of every observed body are zero.
-    per_body = np.asarray(obs[15 : 15 + 12 * 6]).reshape(6, 12)
-    np.testing.assert_allclose(per_body[:, 6:], 0.0, atol=1e-4)
-    np.testing.assert_allclose(np.asarray(obs[6:9]), 0.0, atol=1e-4)  # COM velocity difference
+    per_body = [r for r in rows.values() if r["body"] is not None and r["source"] == "reference_minus_simulated"]
+    assert len(per_body) == 2 * 6  # position and velocity differences of six bodies
+    for row in per_body:
+        np.testing.assert_allclose(part(row), 0.0, atol=1e-4, err_msg=row["name"])
+    np.testing.assert_allclose(part(rows["com_velocity_difference"]), 0.0, atol=1e-4)
     assert obs.shape == (4 * n_dof + 27 + 12 * 6,)  # drecon_pose: DReCon's, then the simulated pose
     # Reference minus simulated hinge angles and COM, then the heading difference as (sin, cos).
-    np.testing.assert_allclose(np.asarray(obs[-(n_dof + 5) :]), [0.0] * (n_dof + 4) + [1.0], atol=1e-5)
+    assert [r["name"] for r in cmu_env.observation_layout[-3:]] == ["hinge_angle_difference", "reference_com_offset", "heading_difference"]
+    np.testing.assert_allclose(part(rows["hinge_angle_difference"]), 0.0, atol=1e-5)
+    np.testing.assert_allclose(part(rows["reference_com_offset"]), 0.0, atol=1e-5)
+    np.testing.assert_allclose(part(rows["heading_difference"]), [0.0, 1.0], atol=1e-5)
 
 
 def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, reference_pose, cmu_env):

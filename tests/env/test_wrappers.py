@@ -1,36 +1,31 @@
-"""Wrapper semantics with a stub env that forces `done` (no physics)."""
+"""Wrapper semantics with a stub env of the `base.Env` contract that ends its episodes on a
+schedule (no physics)."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
-
 from physanim_jax.env import AutoReset, Batched
+from physanim_jax.env.base import State
 
 
-class _State(struct.PyTreeNode):
+class _State(State):
     counter: jax.Array
     start: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    truncated: jax.Array
-    rng: jax.Array
-    metrics: dict
 
 
 class _StubEnv:
-    """Counts steps from a random start; done every third step."""
+    """Counts steps from a random start; fails every third step."""
 
     def reset(self, key):
         key, sub = jax.random.split(key)
         start = jax.random.randint(sub, (), 0, 1000)
         zero = jnp.zeros(())
-        return _State(jnp.zeros((), jnp.int32), start, zero, zero, zero, key, {"m": zero})
+        return _State(obs=zero, reward=zero, terminated=zero, truncated=zero, rng=key, metrics={"m": zero}, counter=jnp.zeros((), jnp.int32), start=start)
 
     def step(self, state, action):
         counter = state.counter + 1
-        done = (counter % 3 == 0).astype(jnp.float32)
-        return state.replace(counter=counter, reward=action, done=done, metrics={"m": counter.astype(jnp.float32)})
+        failed = (counter % 3 == 0).astype(jnp.float32)
+        return state.replace(counter=counter, reward=action, terminated=failed, metrics={"m": counter.astype(jnp.float32)})
 
 
 def test_auto_reset_restarts_from_fresh_states_and_keeps_the_final_step():

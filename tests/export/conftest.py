@@ -45,17 +45,16 @@ def steps(run_dir) -> list[int]:
 
 @pytest.fixture(scope="session")
 def policy(run_dir):
-    from physanim_jax.export.policy import load_policy
+    from physanim_jax.checkpoints.policy import load_policy
 
     return load_policy(run_dir)
 
 
 @pytest.fixture(scope="session")
 def env(policy):
-    from physanim_jax.train.loop import env_from_character
+    from physanim_jax.env.drecon import DReConEnv
 
-    env, _, _ = env_from_character(policy.character, policy.config)
-    return env
+    return DReConEnv(policy.ragdoll, policy.motions, policy.config.env)
 
 
 @pytest.fixture(scope="session")

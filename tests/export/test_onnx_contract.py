@@ -45,7 +45,7 @@ def dims(value_info) -> list:
 
 
 def sizes(policy) -> tuple[int, int]:
-    return policy.character["observation_size"], policy.character["action_size"]
+    return policy.character.observation_size, policy.character.action_size
 
 
 def test_checker_full(model, exported):

@@ -97,7 +97,7 @@ def test_far_observations_hit_the_observation_clip(policy, far_obs):
 def test_normaliser_is_in_the_graph(policy, far_obs, onnx_runner, reference_actions):
     """The exported graph uses the checkpoint's statistics, not fresh ones: a policy with a
     fresh normaliser gives other actions, and the graph matches only the trained one."""
-    fresh = normalizer.init(policy.character["observation_size"])
+    fresh = normalizer.init(policy.character.observation_size)
     model = policy_to_onnx(policy.params, policy.normalizer, policy.config.ppo, "plain")
     got = onnx_runner(model, far_obs)["actions"]
     trained = reference_actions(policy.networks, policy.params, policy.normalizer, far_obs)

@@ -32,9 +32,7 @@ def exported(request, run_dir, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ragdoll(policy):
-    from physanim_jax.train.loop import rebuild_character
-
-    return rebuild_character(policy.character, policy.config)[0]
+    return policy.character.ragdoll(policy.config.ragdoll)
 
 
 def onnx_dims(vi) -> list:
@@ -52,7 +50,7 @@ def test_header(exported, policy):
 
 def test_observation_layout_tiles_the_input(exported, policy, env):
     _, side, model, _ = exported
-    n_obs = policy.character["observation_size"]
+    n_obs = policy.character.observation_size
     obs = side["observation"]
     assert obs["size"] == n_obs == env.observation_size
     assert onnx_dims(model.graph.input[0])[1] == n_obs
@@ -64,13 +62,13 @@ def test_observation_layout_tiles_the_input(exported, policy, env):
         cursor += r["size"]
     assert cursor == n_obs
     assert len({r["name"] for r in rows}) == len(rows)
-    assert obs["layout"] == env.observation_layout == policy.character["observation_layout"]
+    assert obs["layout"] == env.observation_layout == list(policy.character.observation_layout)
 
 
 def test_previous_actions_slice_is_action_sized(exported, policy):
     _, side, _, _ = exported
     (prev,) = [r for r in side["observation"]["layout"] if r["name"] == "previous_smoothed_actions"]
-    assert prev["size"] == policy.character["action_size"]
+    assert prev["size"] == policy.character.action_size
     # DReCon's part ends with the previous actions; the default observation's pose terms follow.
     starts = {r["name"]: r["start"] for r in side["observation"]["layout"]}
     assert prev["start"] + prev["size"] == starts["simulated_root_up"]
@@ -98,7 +96,7 @@ def test_observation_layout_matches_the_real_observation(exported, env, env_obs)
 
 def test_action_layout(exported, policy, ragdoll, env):
     _, side, model, _ = exported
-    n_act = policy.character["action_size"]
+    n_act = policy.character.action_size
     act = side["action"]
     assert act["size"] == n_act == env.action_size
     action_out = side["io"]["action_output"]
@@ -107,7 +105,7 @@ def test_action_layout(exported, policy, ragdoll, env):
     layout = act["layout"]
     assert len(layout) == n_act
     assert [a["index"] for a in layout] == list(range(n_act))
-    assert [a["joint"] for a in layout] == policy.character["action_names"] == list(ragdoll.hinge_names)
+    assert [a["joint"] for a in layout] == list(policy.character.action_names) == list(ragdoll.hinge_names)
     for a in layout:
         assert a["lower"] < a["upper"], a["joint"]
         assert a["kp"] > 0 and a["kd"] >= 0 and a["force_limit"] > 0, a["joint"]
@@ -136,9 +134,13 @@ def test_timing(exported, policy):
     _, side, _, _ = exported
     t = side["timing"]
     env_cfg = policy.config.env
-    assert t["physics_dt"] == env_cfg.physics_dt and t["substeps"] == env_cfg.substeps
+    # The MJCF the sidecar ships steps at the timestep the policy was trained at (to the six
+    # significant digits MuJoCo's XML writer keeps; the timing entry holds it exactly).
+    mjcf_dt = mujoco.MjModel.from_xml_string(side["ragdoll"]["mjcf"]).opt.timestep
+    assert t["physics_dt"] == policy.config.ragdoll.timestep == policy.ragdoll.model.opt.timestep
+    assert mjcf_dt == pytest.approx(t["physics_dt"], rel=1e-6) and t["substeps"] == env_cfg.substeps
     assert math.isclose(t["control_dt"], t["physics_dt"] * t["substeps"], rel_tol=1e-12)
-    assert math.isclose(t["control_dt"], policy.character["control_dt"], rel_tol=1e-12)
+    assert math.isclose(t["control_dt"], policy.character.control_dt, rel_tol=1e-12)
 
 
 def test_ragdoll_bodies_and_mass(exported, ragdoll):
@@ -166,7 +168,7 @@ def test_ragdoll_bodies_and_mass(exported, ragdoll):
 
 def test_mjcf_is_the_checkpoint_ragdoll(exported, policy):
     _, side, _, _ = exported
-    assert side["ragdoll"]["mjcf"] == policy.character["ragdoll_xml"]
+    assert side["ragdoll"]["mjcf"] == policy.character.ragdoll_xml
 
 
 def test_io_block_names_the_onnx_file(exported):
@@ -189,5 +191,5 @@ def test_normalisation_note(exported, policy):
 
 def test_rig_block(exported, policy):
     _, side, _, _ = exported
-    assert side["rig"]["name"] == policy.character["rig"]["name"]
-    assert side["rig"]["joints"] == policy.character["rig"]["joint_names"]
+    assert side["rig"]["name"] == policy.character.rig.name
+    assert side["rig"]["joints"] == list(policy.character.rig.joint_names)

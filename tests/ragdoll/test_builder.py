@@ -455,11 +455,17 @@ def test_a_rig_lying_flat_builds_a_loadable_stable_ragdoll():
     assert _diverged_rollouts(rd, rollouts=3, steps=120) == 0
 
 
-def test_env_refuses_a_coarser_timestep_than_the_ragdolls(cmu):
+def test_the_env_steps_at_the_ragdolls_own_timestep(cmu):
+    """One physics timestep: the ragdoll's (in its MJCF, sized into its armature); the env's
+    control step is `substeps` of it."""
     from physanim_jax.env import DReConEnv, EnvConfig
 
-    with pytest.raises(ValueError, match="coarser than the ragdoll's timestep"):
-        DReConEnv(cmu.ragdoll, cmu.motions, EnvConfig(physics_dt=1.0 / 60.0))
+    env = DReConEnv(cmu.ragdoll, cmu.motions, EnvConfig(substeps=3))
+    dt = cmu.ragdoll.config.timestep
+    assert env.physics_dt == dt == env.model.opt.timestep
+    # Its MJCF states it too, to the six significant digits MuJoCo's XML writer keeps.
+    assert mujoco.MjModel.from_xml_string(cmu.ragdoll.xml).opt.timestep == pytest.approx(dt, rel=1e-6)
+    assert env.control_dt == pytest.approx(3 * dt, rel=1e-12)
 
 
 def test_actuators_drive_their_hinges(character):

@@ -9,22 +9,17 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from flax import struct
+
+from physanim_jax.env.base import State
 
 ARENA = 2.0
 DT = 0.1
 
 
-class PointState(struct.PyTreeNode):
+class PointState(State):
     pos: jax.Array
     target: jax.Array
-    obs: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    truncated: jax.Array
     step: jax.Array
-    rng: jax.Array
-    metrics: dict
 
 
 class PointMass:
@@ -39,7 +34,8 @@ class PointMass:
         pos = jax.random.uniform(k1, (2,), minval=-1.0, maxval=1.0)
         target = jax.random.uniform(k2, (2,), minval=-1.0, maxval=1.0)
         zero = jnp.zeros((), jnp.float32)
-        return PointState(pos, target, jnp.concatenate([pos, target]), zero, zero, zero, jnp.zeros((), jnp.int32), key, {"reward/distance": zero})
+        obs = jnp.concatenate([pos, target])
+        return PointState(obs=obs, reward=zero, terminated=zero, truncated=zero, rng=key, metrics={"reward/distance": zero}, pos=pos, target=target, step=jnp.zeros((), jnp.int32))
 
     def step(self, state, action):
         pos = state.pos + DT * 3.0 * jnp.clip(action, -1.0, 1.0)
@@ -51,7 +47,7 @@ class PointMass:
             pos=pos,
             obs=jnp.concatenate([pos, state.target]),
             reward=(1.0 - dist).astype(jnp.float32),
-            done=(failed | cut).astype(jnp.float32),
+            terminated=failed.astype(jnp.float32),
             truncated=cut.astype(jnp.float32),
             step=step,
             metrics={"reward/distance": dist},

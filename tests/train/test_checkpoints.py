@@ -14,7 +14,9 @@ from conftest import tiny_config
 
 from physanim_jax.checkpoints import CheckpointError, Checkpointer
 from physanim_jax.train.config import TrainConfig, from_dict
-from physanim_jax.train.loop import env_from_character, train
+from physanim_jax.character import Character
+from physanim_jax.env.drecon import DReConEnv
+from physanim_jax.train.loop import train
 from physanim_jax.train.metrics import read_metrics
 
 BATCH = tiny_config().ppo.batch_size
@@ -66,7 +68,9 @@ def test_checkpoint_contents_and_keep(uninterrupted):
     step, config, character = ckpt.restore_metadata()
     assert step == 4 * BATCH
     assert from_dict(TrainConfig, config) == tiny_config(iterations=4)
-    env, rig, motions = env_from_character(character, from_dict(TrainConfig, config))
+    stored = Character.from_dict(character)
+    motions = stored.motions
+    env = DReConEnv(stored.ragdoll(from_dict(TrainConfig, config).ragdoll), motions, from_dict(TrainConfig, config).env)
     assert env.observation_size == character["observation_size"] == 4 * 42 + 27 + 12 * 6
     assert env.action_size == character["action_size"] == 42
     assert "previous_smoothed_actions" in [row["name"] for row in character["observation_layout"]]

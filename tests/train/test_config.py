@@ -1,14 +1,20 @@
-"""Training configs: to_dict / from_dict round trips, strict keys, conversions, PPO validation."""
+"""Training configs: to_dict / from_dict round trips, strict keys, conversions, PPO validation,
+registry names checked at config time."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
+import yaml
 from omegaconf import OmegaConf
+from training_runs import subprocess_env
 
+from physanim_jax.cli import main
 from physanim_jax.env.config import EnvConfig, RewardConfig
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.train.config import (
@@ -148,6 +154,48 @@ def test_validation_also_runs_from_dict():
         from_dict(TrainConfig, {"ppo": {"activation": "gelu"}})
 
 
+@pytest.mark.parametrize(
+    "key, value, choices",
+    [
+        ("physics", "mjxx", "['auto', 'mujoco', 'mjx']"),
+        ("reward", "drekon", "['drecon']"),
+        ("termination", "falls", "['drecon']"),
+        ("observation", "pose", "['drecon', 'drecon_pose']"),
+    ],
+)
+def test_a_misspelt_env_name_lists_the_choices(key, value, choices):
+    with pytest.raises(ValueError) as e:
+        from_dict(TrainConfig, {"env": {key: value}})
+    assert str(e.value) == f"env.{key} must be one of {choices}, got {value!r}"
+
+
+def test_every_registered_name_is_accepted():
+    from physanim_jax.env.config import PHYSICS_BACKENDS
+    from physanim_jax.env.observations import OBSERVATIONS
+    from physanim_jax.env.rewards import REWARDS
+    from physanim_jax.env.termination import TERMINATIONS
+
+    for key, names in (("physics", PHYSICS_BACKENDS), ("reward", REWARDS), ("termination", TERMINATIONS), ("observation", OBSERVATIONS)):
+        for name in names:
+            assert getattr(EnvConfig(**{key: name}), key) == name
+
+
+@pytest.mark.parametrize(
+    "override, error",
+    [
+        ("env.physics=mjxx", "env.physics must be one of ['auto', 'mujoco', 'mjx'], got 'mjxx'"),
+        ("env.reward=drekon", "env.reward must be one of ['drecon'], got 'drekon'"),
+        ("env.termination=falls", "env.termination must be one of ['drecon'], got 'falls'"),
+    ],
+)
+def test_a_misspelt_name_on_the_train_command_line_is_one_line(override, error, tmp_path):
+    # As a user runs it: Hydra composes (a string is a string), the dataclass refuses the name.
+    cmd = [sys.executable, "-m", "physanim_jax.cli", "train", override]
+    proc = subprocess.run(cmd, env=subprocess_env(), cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert proc.stderr.strip().splitlines() == [f"physanim train: error: {error}"]
+
+
 @pytest.mark.parametrize("activation", ACTIVATIONS)
 def test_every_activation_is_accepted_and_has_a_function(activation):
     from physanim_jax.train.networks import ACTIVATION_FNS
@@ -193,3 +241,17 @@ def test_a_string_for_a_list_or_a_bool_for_a_number_is_an_error():
         from_dict(TrainConfig, {"rig": {"motions": "run.bvh"}})
     with pytest.raises(ValueError, match="ppo.learning_rate"):
         from_dict(TrainConfig, {"ppo": {"learning_rate": True}})
+
+
+def test_presets_of_the_working_folder_are_found(tmp_path, monkeypatch, capsys):
+    (tmp_path / "configs" / "ppo").mkdir(parents=True)
+    (tmp_path / "configs" / "ppo" / "mine.yaml").write_text("num_envs: 32\n")
+    (tmp_path / "configs" / "ppo" / "small.yaml").write_text("num_envs: 8\n")
+    monkeypatch.chdir(tmp_path)
+    # --cfg job: Hydra prints the composed config and stops before the task runs.
+    assert main(["train", "--cfg", "job", "ppo=mine"]) == 0
+    out, err = capsys.readouterr()
+    assert yaml.safe_load(out)["ppo"]["num_envs"] == 32
+    assert "ppo/small.yaml" in err and "not used" in err  # the bundled small.yaml comes first
+    assert main(["train", "--cfg", "job", "ppo=small"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["ppo"]["num_envs"] == 64

@@ -14,7 +14,7 @@ import pytest
 
 from physanim_jax.cli import main
 from physanim_jax.env.drecon import DReConEnv
-from physanim_jax.export.policy import load_policy
+from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.train.evaluate import EvalConfig, make_tracking_evaluator, push_forces, start_states, zero_actor
 
 FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival"}
@@ -36,7 +36,7 @@ def replay(env):
     def step(state, action, push):
         reference = env.controller.step(state.reference)
         ended = env.controller.done(reference).astype(jnp.float32)
-        return state.replace(physics=env.physics.init(*env.controller.pose(reference)), reference=reference, done=ended, truncated=ended)
+        return state.replace(physics=env.physics.init(*env.controller.pose(reference)), reference=reference, truncated=ended)
 
     return step
 

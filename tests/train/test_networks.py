@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 import scipy.stats
 
+from physanim_jax.train import config as config_lib
 from physanim_jax.train import networks as nets
 from physanim_jax.train import normalizer
+from physanim_jax.train.activations import ACTIVATIONS
 from physanim_jax.train.config import PPOConfig
 
 # The same sizes as test_losses.py.
@@ -179,3 +181,17 @@ def test_no_normalisation_when_disabled(net):
     np.testing.assert_array_equal(raw.policy(params, norm, obs)[0], raw.policy(params, shifted, obs)[0])
     np.testing.assert_array_equal(raw.value(params, norm, obs), raw.value(params, shifted, obs))
     np.testing.assert_array_equal(raw.value(params, norm, obs), raw.value(params, normalizer.init(OBS), obs))
+
+
+@pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
+def test_mlp_applies_the_tables_activation(activation):
+    """The MLP between its dense layers applies the table's function, and the names `PPOConfig`
+    accepts are exactly the table's."""
+    assert set(ACTIVATIONS) == set(config_lib.ACTIVATIONS)
+    mlp = nets.MLP((5,), 2, activation)
+    x = _obs(4)
+    variables = jax.jit(mlp.init)(jax.random.key(0), x)
+    p = variables["params"]
+    hidden = ACTIVATIONS[activation].fn(x @ p["hidden_0"]["kernel"] + p["hidden_0"]["bias"])
+    want = hidden @ p["out"]["kernel"] + p["out"]["bias"]
+    np.testing.assert_allclose(np.asarray(jax.jit(mlp.apply)(variables, x)), np.asarray(want), rtol=1e-5, atol=1e-6)

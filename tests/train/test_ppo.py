@@ -14,7 +14,6 @@ from conftest import TINY_PPO, subprocess_env
 from point_mass import PointMass
 
 from physanim_jax.env import DReConEnv, EnvConfig
-from physanim_jax.env.drecon import REWARD_TERMS, TERMINATION_FLAGS, TRUNCATION_FLAGS
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
 from physanim_jax.train.config import PPOConfig
@@ -86,7 +85,9 @@ def test_one_iteration_of_the_ragdoll_task():
     state = trainer.init(jax.random.key(0))
     state, metrics = trainer.iterate(state)
     metrics = jax.device_get(metrics)
-    expected = {f"reward/{t}" for t in REWARD_TERMS} | {f"termination/{t}" for t in TERMINATION_FLAGS} | {f"truncation/{t}" for t in TRUNCATION_FLAGS}
+    # Every reward term and every termination and truncation flag the env reports, by name.
+    expected = {f"reward/{t}" for t in ("pos", "vel", "local", "com", "drift", "fall_factor")}
+    expected |= {f"termination/{t}" for t in ("head_distance", "diverged")} | {f"truncation/{t}" for t in ("clip_end", "time_limit")}
     expected |= {"loss/policy", "loss/value", "loss/entropy", "loss/approx_kl", "loss/clip_fraction", "episode/return", "value/explained_variance"}
     assert expected <= set(metrics)
     for k in expected - {"episode/return", "episode/length"}:  # NaN there means "no episode finished"

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from physanim_jax.env.drecon import DReConEnv
-from physanim_jax.export.policy import LoadedPolicy
+from physanim_jax.checkpoints.policy import LoadedPolicy
 from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_motion
@@ -78,7 +78,7 @@ def play(
     frames = int(env.library.num_frames[clip])
     if not 0 <= start_frame < frames:
         raise ValueError(f"start frame {start_frame} is outside clip {clip}'s {frames} control frames")
-    dt = env.config.control_dt
+    dt = env.control_dt
     steps = frames - 1 - start_frame if duration is None else int(round(duration / dt))
     if steps < 1:
         raise ValueError(f"nothing to play: {steps} control steps")
@@ -91,7 +91,7 @@ def play(
 
         def one_step(state, _):
             nxt = env.step(state, act(state.obs, None))
-            failed = nxt.done * (1.0 - nxt.truncated)
+            failed = nxt.terminated
             ref_qpos, _ = env.controller.pose(nxt.reference)
             return nxt, (env.physics.qpos(nxt.physics), ref_qpos, failed)
 

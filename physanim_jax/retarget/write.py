@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from physanim_jax.io import atomic_write_text
-from physanim_jax.target.play import PlayResult
+from physanim_jax.retarget.play import PlayResult
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
 

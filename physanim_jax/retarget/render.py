@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:  # importing play imports mujoco, which must wait for choose_gl
-    from physanim_jax.target.play import PlayResult
+    from physanim_jax.retarget.play import PlayResult
 
 
 def choose_gl() -> None:

@@ -12,13 +12,13 @@ from shared_data import DATA
 
 from physanim_jax.checkpoints import CheckpointError
 from physanim_jax.cli import main
-from physanim_jax.export.policy import load_policy
+from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.ragdoll.mapping import motion_to_qpos, qpos_to_motion
 from physanim_jax.rig import RigImportError, load, quat
 from physanim_jax.rig.bvh import load_bvh
 from physanim_jax.rig.usd import load_usd
-from physanim_jax.target.play import PlayResult, load_motions_for, play
-from physanim_jax.target.write import write_result
+from physanim_jax.retarget.play import PlayResult, load_motions_for, play
+from physanim_jax.retarget.write import write_result
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,35 @@
+"""The generator's report: N_obs from the observation spec, for the bodies the env observes."""
+
+import pytest
+
+from physanim_jax.env import DReConEnv, EnvConfig
+from physanim_jax.env.observations import OBSERVATIONS
+from physanim_jax.ragdoll.report import format_report, observation_size
+
+OBSERVED = ("Hips", "Head", "LeftAnkle")  # not the default six
+
+
+@pytest.mark.parametrize("observation", sorted(OBSERVATIONS))
+def test_report_n_obs_is_the_env_observation_size(cmu, observation):
+    config = EnvConfig(physics="mujoco", physics_threads=1, observation=observation, observed_bodies=OBSERVED)
+    env = DReConEnv(cmu.ragdoll, cmu.motions, config)
+    size = observation_size(cmu.ragdoll, observation, OBSERVED)
+    assert size == env.observation_size == sum(r["size"] for r in env.observation_layout)
+    text = format_report(cmu.ragdoll, cmu.motions, observation, OBSERVED)
+    assert f"Observed bodies (3): {', '.join(OBSERVED)}" in text
+    assert f"N_obs of the {observation!r} observation" in text and f": {size} = " in text
+
+
+def test_report_default_bodies(cmu):
+    """No observed bodies: the ragdoll's own six."""
+    n_dof = cmu.ragdoll.num_dof
+    text = format_report(cmu.ragdoll, cmu.motions, "drecon_pose")
+    assert f"N_obs = N_dof + N_observed_bodies * 6 * 2 + N_stats = {n_dof} + 6 * 12 + 15 = {n_dof + 87}" in text
+    assert f"N_obs of the 'drecon_pose' observation (the environment's default): {4 * n_dof + 99} = 4 * {n_dof} + 6 * 12 + 27" in text
+    assert "N_obs of the" not in format_report(cmu.ragdoll, cmu.motions)
+    assert observation_size(cmu.ragdoll) == n_dof + 87
+
+
+def test_unknown_observed_body_is_named(cmu):
+    with pytest.raises(ValueError, match="'Tail'"):
+        format_report(cmu.ragdoll, cmu.motions, "drecon", ("Hips", "Tail"))
