@@ -75,12 +75,18 @@ def _dense_layers(mlp_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def policy_to_onnx(
-    params: Any, normalizer: norm_lib.NormalizerState, config: PPOConfig, flavour: str = "mlagents", name: str = "policy"
+    params: Any,
+    normalizer: norm_lib.NormalizerState,
+    config: PPOConfig,
+    flavour: str = "mlagents",
+    name: str = "policy",
+    metadata: dict[str, str] | None = None,
 ) -> onnx.ModelProto:
     """The deterministic policy `clip(MLP(clip((obs - mean) / std, -c, c)), -1, 1)` as ONNX.
 
     params: `networks.Params` (or anything with `.policy.mlp` holding the flax variables);
-    normalizer: its `NormalizerState`; config: the run's `PPOConfig` (activation, normaliser).
+    normalizer: its `NormalizerState`; config: the run's `PPOConfig` (activation, normaliser);
+    metadata: the model's `metadata_props` (string keys and values).
     """
     if flavour not in FLAVOURS:
         raise ValueError(f"flavour must be one of {FLAVOURS}, got {flavour!r}")
@@ -131,6 +137,8 @@ def policy_to_onnx(
     )
     model = helper.make_model(graph, producer_name="physanim-jax", opset_imports=[helper.make_opsetid("", OPSET)])
     model.ir_version = IR_VERSION
+    if metadata:
+        helper.set_model_props(model, metadata)
     onnx.checker.check_model(model, full_check=True)
     return model
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -10,7 +11,7 @@ import onnx
 
 from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.export.onnx_policy import policy_to_onnx
-from physanim_jax.export.sidecar import make_sidecar
+from physanim_jax.export.sidecar import make_sidecar, onnx_metadata
 from physanim_jax.io import atomic_path
 
 
@@ -23,8 +24,12 @@ def export_policy(
     out = Path(out)
     if out.suffix != ".onnx":
         raise ValueError(f"{out}: the output should end in .onnx")
-    model = policy_to_onnx(policy.params, policy.normalizer, policy.config.ppo, flavour, name=policy.ragdoll.rig.name)
-    sidecar = make_sidecar(policy.ragdoll, policy.character.to_dict(), policy.config.env, policy.config.ppo, out.name, flavour, policy.step)
+    model = policy_to_onnx(
+        policy.params, policy.normalizer, policy.config.ppo, flavour, name=policy.ragdoll.rig.name, metadata=onnx_metadata(policy.character)
+    )
+    data = model.SerializeToString()
+    c = policy.config
+    sidecar = make_sidecar(policy.ragdoll, policy.character, c.env, c.ppo, out.name, hashlib.sha256(data).hexdigest(), flavour, policy.step)
     side = out.with_suffix(".json")
     for target in (out, side):
         if target.is_dir():
@@ -32,7 +37,7 @@ def export_policy(
     # Both written to temporary files first; the pair is renamed into place only when both
     # exist, so a failure never leaves a new model beside an old (or missing) sidecar.
     with atomic_path(out) as model_tmp, atomic_path(side) as side_tmp:
-        Path(model_tmp).write_bytes(model.SerializeToString())
+        Path(model_tmp).write_bytes(data)
         Path(side_tmp).write_text(json.dumps(sidecar, indent=1) + "\n", encoding="utf-8")
         onnx.checker.check_model(model_tmp)
     return out, side

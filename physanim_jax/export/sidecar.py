@@ -1,9 +1,17 @@
 """The JSON sidecar written beside an exported policy: everything an engine integration needs to
 rebuild the character and feed the policy, generated from the same tables the env uses (the
-observation layout is the env's own `observation_layout`, never re-described by hand)."""
+observation layout is the env's own `observation_layout`, never re-described by hand).
+
+Its structure is `SCHEMA` (a JSON Schema file in the package, `sidecar.schema.json`); it names
+the ONNX file and its SHA-256, and the ONNX file's metadata (`onnx_metadata`) names the sidecar
+version and sizes back, so an engine can check that the pair belongs together."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+from physanim_jax.character import Character
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.motors import MOTORS
 from physanim_jax.export.onnx_policy import GRAPH_IO
@@ -11,7 +19,10 @@ from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
 from physanim_jax.train.config import PPOConfig
 
-SIDECAR_VERSION = 1
+SIDECAR_VERSION = 2
+"""2: the model's SHA-256 and a JSON Schema; the MJCF's timestep is the trained one."""
+SCHEMA = Path(__file__).with_name("sidecar.schema.json")
+"""The sidecar's JSON Schema (draft 2020-12)."""
 
 SERVO_FORMULAS = {
     False: "torque = clip(kp * (target - q) - kd * qdot, -force_limit, force_limit) (MuJoCo's position actuator)",
@@ -24,10 +35,31 @@ def _list(a) -> list:
     return [float(x) for x in a]
 
 
+def onnx_metadata(character: Character) -> dict[str, str]:
+    """What the ONNX file's `metadata_props` carry (Sentis and onnxruntime expose them)."""
+    return {
+        "physanim.sidecar_version": str(SIDECAR_VERSION),
+        "physanim.observation_size": str(character.observation_size),
+        "physanim.action_size": str(character.action_size),
+    }
+
+
+def schema() -> dict:
+    """The sidecar's JSON Schema, parsed."""
+    return json.loads(SCHEMA.read_text(encoding="utf-8"))
+
+
 def make_sidecar(
-    ragdoll: Ragdoll, character: dict, env: EnvConfig, ppo: PPOConfig, onnx_file: str, flavour: str, step: int
+    ragdoll: Ragdoll,
+    character: Character,
+    env: EnvConfig,
+    ppo: PPOConfig,
+    onnx_file: str,
+    model_sha256: str,
+    flavour: str,
+    step: int,
 ) -> dict:
-    """The sidecar as a JSON-able dict (see the module doc)."""
+    """The sidecar as a JSON-able dict (see the module doc); `model_sha256`: of the ONNX file's bytes."""
     physics_dt = float(ragdoll.model.opt.timestep)  # the ragdoll's MJCF states the trained step
     topo = ragdoll.topology
     names = ragdoll.body_names
@@ -64,6 +96,7 @@ def make_sidecar(
         "format": "physanim-jax policy",
         "version": SIDECAR_VERSION,
         "model": onnx_file,
+        "model_sha256": model_sha256,
         "flavour": flavour,
         "checkpoint_step": step,
         "io": io,
@@ -75,8 +108,8 @@ def make_sidecar(
         },
         "timing": {"physics_dt": physics_dt, "substeps": env.substeps, "control_dt": physics_dt * env.substeps},
         "observation": {
-            "size": character["observation_size"],
-            "layout": character["observation_layout"],
+            "size": character.observation_size,
+            "layout": [dict(row) for row in character.observation_layout],
             "normalisation": f"inside the graph: clip((obs - mean) / std, -{ppo.observation_clip}, {ppo.observation_clip})"
             if ppo.normalize_observations
             else "none",
@@ -99,8 +132,8 @@ def make_sidecar(
             "mjcf": ragdoll.xml,
         },
         "rig": {
-            "name": character["rig"]["name"],
-            "joints": character["rig"]["joint_names"],
-            "source_format": character["rig"]["source_format"],
+            "name": character.rig.name,
+            "joints": list(character.rig.joint_names),
+            "source_format": character.rig.source_format,
         },
     }

@@ -9,6 +9,7 @@ import math
 import mujoco
 import numpy as np
 import onnx
+import onnxruntime as ort
 import pytest
 
 from physanim_jax.export.onnx_policy import FLAVOURS
@@ -46,6 +47,39 @@ def test_header(exported, policy):
     assert side["model"] == onnx_path.name
     assert side["checkpoint_step"] == policy.step
     assert isinstance(side["version"], int)
+
+
+def test_the_sidecar_validates_against_its_schema(exported):
+    import jsonschema
+
+    from physanim_jax.export.sidecar import schema
+
+    _, side, _, _ = exported
+    jsonschema.validate(side, schema(), cls=jsonschema.Draft202012Validator)
+    broken = dict(side, model_sha256="not a digest")
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(broken, schema(), cls=jsonschema.Draft202012Validator)
+
+
+def test_model_and_sidecar_name_each_other(exported, policy):
+    """The sidecar holds the ONNX file's SHA-256; the ONNX metadata holds the sidecar version
+    and the sizes."""
+    import hashlib
+
+    from physanim_jax.export.sidecar import SIDECAR_VERSION
+
+    _, side, model, onnx_path = exported
+    assert side["model_sha256"] == hashlib.sha256(onnx_path.read_bytes()).hexdigest()
+    assert side["version"] == SIDECAR_VERSION
+    expected = {
+        "physanim.sidecar_version": str(SIDECAR_VERSION),
+        "physanim.observation_size": str(policy.character.observation_size),
+        "physanim.action_size": str(policy.character.action_size),
+    }
+    assert {p.key: p.value for p in model.metadata_props} == expected
+    # What an engine's runtime sees of them (onnxruntime's custom metadata, as Sentis's).
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    assert session.get_modelmeta().custom_metadata_map == expected
 
 
 def test_observation_layout_tiles_the_input(exported, policy, env):
