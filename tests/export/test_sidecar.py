@@ -227,3 +227,35 @@ def test_rig_block(exported, policy):
     _, side, _, _ = exported
     assert side["rig"]["name"] == policy.character.rig.name
     assert side["rig"]["joints"] == list(policy.character.rig.joint_names)
+
+
+def test_reference_clips_are_the_env_library(exported, env):
+    """reference.clips hold the env's own clip library (control rate, grounded) bit for bit once
+    cast back to float32."""
+    _, side, _, _ = exported
+    ref = side["reference"]
+    lib = env.library
+    assert math.isclose(ref["dt"], env.control_dt, rel_tol=1e-12)
+    assert ref["grounded"] == env.config.ground_reference
+    assert [c["name"] for c in ref["clips"]] == list(env.clip_names)
+    for c, clip in enumerate(ref["clips"]):
+        n = int(lib.num_frames[c])
+        assert clip["num_frames"] == n and clip["cyclic"] == bool(lib.cyclic[c])
+        np.testing.assert_array_equal(np.array(clip["qpos"], np.float32), np.asarray(lib.qpos[c, :n]))
+        np.testing.assert_array_equal(np.array(clip["qvel"], np.float32), np.asarray(lib.qvel[c, :n]))
+        np.testing.assert_array_equal(np.array(clip["cycle"], np.float32), np.asarray(lib.cycle[c]))
+
+
+def test_initial_action_step_order_and_definitions(exported, policy):
+    from physanim_jax.export.sidecar import INITIAL_ACTIONS
+
+    _, side, _, _ = exported
+    assert side["action"]["initial_action"] == INITIAL_ACTIONS[policy.config.env.motor]
+    assert side["action"]["velocity_feedforward"] == policy.config.env.velocity_feedforward
+    assert side["step_order"] and all(isinstance(s, str) and s for s in side["step_order"])
+    obs = side["observation"]
+    terms = {r.get("quantity", r["name"]) for r in obs["layout"]}
+    assert set(obs["definitions"]) == terms
+    for key in ("com", "heading", "body_position", "body_velocity", "character_frame"):
+        assert obs["quantities"][key]
+    assert side["physics"]["timestep"]
