@@ -31,6 +31,15 @@ and whether the servo has velocity feedforward (`action.velocity_feedforward`),
 the per-step order (`step_order`), a definition of every observation term and of the character
 quantities they read (`observation.definitions`, `observation.quantities`), and the physics
 settings the engine must copy (`physics`)."""
+ENGINE_AXES = {
+    # Each swaps or flips one axis: a reflection, so the quaternion's vector part is reflected
+    # and negated (rotation angles change sign between right- and left-handed frames).
+    "to_unity": "Unity is Y-up, left-handed, metres: position (x, y, z) -> Vector3(x, z, y); "
+    "quaternion (w, x, y, z) -> Quaternion(-x, -z, -y, w)",
+    "to_unreal": "Unreal is Z-up, left-handed, centimetres: position (x, y, z) -> FVector(100 x, -100 y, 100 z); "
+    "quaternion (w, x, y, z) -> FQuat(-x, y, -z, w)",
+}
+"""The conversions an engine applies to every position and rotation it exchanges with the policy."""
 SCHEMA = Path(__file__).with_name("sidecar.schema.json")
 """The sidecar's JSON Schema (draft 2020-12)."""
 
@@ -233,8 +242,10 @@ def make_sidecar(
         "conventions": {
             "units": "metres, kilograms, seconds, radians",
             "up": "+Z",
+            "handedness": "right-handed (MuJoCo's)",
             "quaternion": "w, x, y, z",
             "frames": "see observation.layout[].frame",
+            **ENGINE_AXES,
         },
         "timing": {"physics_dt": physics_dt, "substeps": env.substeps, "control_dt": control_dt},
         "physics": dict(PHYSICS),

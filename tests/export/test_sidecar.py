@@ -259,3 +259,37 @@ def test_initial_action_step_order_and_definitions(exported, policy):
     for key in ("com", "heading", "body_position", "body_velocity", "character_frame"):
         assert obs["quantities"][key]
     assert side["physics"]["timestep"]
+
+
+def _rotation(q) -> np.ndarray:
+    """The rotation matrix of a unit quaternion (w, x, y, z): the same algebra in any handedness."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "engine, axes, to_engine",
+    [
+        # The sidecar's formulas, written out: position matrix, and (w, x, y, z) -> the engine's (w, x, y, z).
+        ("to_unity", [[1, 0, 0], [0, 0, 1], [0, 1, 0]], lambda w, x, y, z: (w, -x, -z, -y)),
+        ("to_unreal", [[1, 0, 0], [0, -1, 0], [0, 0, 1]], lambda w, x, y, z: (w, -x, y, -z)),
+    ],
+)
+def test_engine_axis_conversions_are_consistent(exported, engine, axes, to_engine):
+    """Rotating in MuJoCo then converting equals converting then rotating by the converted
+    quaternion, for the formulas the sidecar states."""
+    from physanim_jax.export.sidecar import ENGINE_AXES
+
+    _, side, _, _ = exported
+    assert side["conventions"][engine] == ENGINE_AXES[engine]
+    m = np.asarray(axes, float)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v = rng.normal(size=3)
+        np.testing.assert_allclose(m @ (_rotation(q) @ v), _rotation(to_engine(*q)) @ (m @ v), atol=1e-12)
