@@ -40,6 +40,14 @@ ENGINE_AXES = {
     "quaternion (w, x, y, z) -> FQuat(-x, y, -z, w)",
 }
 """The conversions an engine applies to every position and rotation it exchanges with the policy."""
+RIG_MAPPING = (
+    "the target animation rig from ragdoll qpos: joint j of body joint_body[j] (the root body) takes translation "
+    "qpos[0:3] and rotation qpos[3:7]; of any other body b, rotation rest_rotations[j] * q(b), where q(b) is the "
+    "product, in action.layout order, of axis-angle quaternions (axis_in_body_frame, qpos at its joint) of b's hinges "
+    "(swing1, swing2, twist); every other joint (joint_body null) and every non-root translation stays at its rest "
+    "rotation and offset (parents: -1 for the root; offsets and rotations local to the parent, metres, Z-up)"
+)
+"""How an engine drives its skinned rig from the simulation (`ragdoll.mapping.qpos_to_pose`)."""
 SCHEMA = Path(__file__).with_name("sidecar.schema.json")
 """The sidecar's JSON Schema (draft 2020-12)."""
 
@@ -291,6 +299,11 @@ def make_sidecar(
             "name": character.rig.name,
             "joints": list(character.rig.joint_names),
             "source_format": character.rig.source_format,
+            "parents": [int(p) for p in character.rig.parents],
+            "offsets": [_list(o) for o in character.rig.offsets],
+            "rest_rotations": [_list(q) for q in character.rig.rest_rotations],
+            "joint_body": [names[int(b)] if b >= 0 else None for b in ragdoll.joint_body],
+            "mapping": RIG_MAPPING,
         },
     }
 
