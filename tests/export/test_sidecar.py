@@ -295,20 +295,10 @@ def test_engine_axis_conversions_are_consistent(exported, engine, axes, to_engin
         np.testing.assert_allclose(m @ (_rotation(q) @ v), _rotation(to_engine(*q)) @ (m @ v), atol=1e-12)
 
 
-def _qmul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])  # fmt: skip
-
-
 def test_the_rig_mapping_drives_the_rig_from_the_sidecar_alone(exported, policy):
     """`rig.mapping` carried out with the sidecar's numbers only gives `qpos_to_pose`'s rig pose."""
     from physanim_jax.ragdoll.mapping import qpos_to_pose
+    from physanim_jax.rig.quat import mul as qmul  # plain quaternion algebra, no rig data
 
     _, side, _, _ = exported
     rig, actions = side["rig"], side["action"]["layout"]
@@ -325,8 +315,8 @@ def test_the_rig_mapping_drives_the_rig_from_the_sidecar_alone(exported, policy)
             for a in (a for a in actions if a["body"] == body):
                 angle = qpos[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, a["joint"])]]
                 axis = np.asarray(a["axis_in_body_frame"])
-                q = _qmul(q, np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis]))
-            rotations[j] = _qmul(rotations[j], q)
+                q = qmul(q, np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis]))
+            rotations[j] = qmul(rotations[j], q)
     want_t, want_r = qpos_to_pose(policy.ragdoll, qpos)
     np.testing.assert_allclose(translations, want_t, atol=1e-9)
     # Quaternions up to sign.
