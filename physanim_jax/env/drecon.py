@@ -116,10 +116,10 @@ class DReConEnv:
         ref = reference_features(self.reference, controller)
         action = self._motor.initial_action(qpos[self.qpos_adr], self.lower, self.upper)
         zero = jnp.zeros((), jnp.float32)
-        # The metrics' names are what the reward and termination functions return: scored once
-        # on the reference itself, then zeroed (a state has the same metrics at every step).
-        _, metrics, _, _ = self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True))
-        metrics = jax.tree.map(jnp.zeros_like, metrics)
+        # The metrics' names are what the reward and termination functions return, read from
+        # their shapes alone (AutoReset resets every step: nothing is computed for them here).
+        shapes = jax.eval_shape(lambda: self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True))[1])
+        metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
         return EnvState(
             physics=self.physics.init(qpos, qvel),
             reference=controller,
