@@ -469,9 +469,14 @@ def _add_actuators(
 
 
 def _compile(spec: mujoco.MjSpec) -> tuple[mujoco.MjModel, str]:
-    """The final model and its MJCF text, checked to load on its own."""
-    model = spec.compile()
+    """The final model and its MJCF text; the model is compiled from that text."""
+    spec.compile()
     xml = spec.to_xml()
-    # Checkpoints and sidecars carry the MJCF text, so the text itself must load too.
-    mujoco.MjModel.from_xml_string(xml)
+    # Checkpoints and sidecars carry the MJCF text, whose numbers MuJoCo's writer rounds to six
+    # significant digits. Training on the text's model, not the spec's, means an engine loading
+    # the sidecar's MJCF simulates what was trained: a falling ragdoll is chaotic, and the spec's
+    # model drifted from the text's by 4.5e-2 in qpos within 2 s (2.5e-6 with the text's model).
+    # The timestep stays exact (1/120 has no six-digit form); the sidecar's timing states it.
+    model = mujoco.MjModel.from_xml_string(xml)
+    model.opt.timestep = spec.option.timestep
     return model, xml

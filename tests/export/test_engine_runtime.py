@@ -1,9 +1,10 @@
 """The engine-side reference runtime (examples/engine_runtime/runtime.py), given only the exported
-policy.onnx and policy.json, reproduces `physanim play`'s simulated trajectory on the C engine,
-and runs with physanim_jax unimportable."""
+policy.onnx and policy.json, reproduces `physanim play`'s simulated trajectory on the C engine
+(the bundled CMU walk and the DeepMimic humanoid), and runs with physanim_jax unimportable."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import subprocess
@@ -16,8 +17,10 @@ import pytest
 RUNTIME = Path(__file__).resolve().parents[2] / "examples" / "engine_runtime" / "runtime.py"
 SECONDS = 4.0
 TOLERANCE = 1e-4
-"""Max |qpos difference| over SECONDS (measured: 5.2e-5 at 4 s on the suite's tiny run, from about
-3e-7 after one step: the MJCF's 6-digit numbers, ONNX against JAX, float64 against float32)."""
+"""Max |qpos difference| over SECONDS from frame 0 (measured: 2.6e-6 for the CMU walk, 1.1e-6 for
+the DeepMimic walk: ONNX against JAX and float64 against float32 observations, grown by a falling,
+barely trained ragdoll)."""
+DEEPMIMIC = Path(__file__).resolve().parents[3] / "shared" / "data" / "deepmimic"
 
 
 def load_runtime():
@@ -37,9 +40,34 @@ def exported(run_dir, tmp_path_factory) -> Path:
     return side
 
 
-def test_runtime_reproduces_play(exported, policy):
+@pytest.fixture(scope="module")
+def deepmimic_exported(tmp_path_factory):
+    """(policy, sidecar path) of a one-iteration run on the DeepMimic humanoid and its walk, in
+    the other motor mode ("absolute", with velocity feedforward), so the runtime's second action
+    path and its non-zero initial action are checked too."""
+    from training_runs import tiny_config
+
+    from physanim_jax.checkpoints.policy import load_policy
+    from physanim_jax.export.policy import export_policy
+    from physanim_jax.train.config import RigSource
+    from physanim_jax.train.loop import train
+
+    rig = RigSource(path=str(DEEPMIMIC / "humanoid3d.txt"), motions=(str(DEEPMIMIC / "motions" / "humanoid3d_walk.txt"),))
+    folder = tmp_path_factory.mktemp("deepmimic_run")
+    config = tiny_config(iterations=1, checkpoint_every=1)
+    env = dataclasses.replace(config.env, motor="absolute", velocity_feedforward=True)
+    run = train(dataclasses.replace(config, rig=rig, env=env), folder / "run").run_dir
+    return load_policy(run), export_policy(run, folder / "policy.onnx")[1]
+
+
+@pytest.mark.parametrize("character", ["cmu_walk", "deepmimic_walk"])
+def test_runtime_reproduces_play(character, request):
     from physanim_jax.retarget.play import play
 
+    if character == "cmu_walk":
+        policy, exported = request.getfixturevalue("policy"), request.getfixturevalue("exported")
+    else:
+        policy, exported = request.getfixturevalue("deepmimic_exported")
     played = play(policy, duration=SECONDS)
     runtime = load_runtime().Runtime(exported)
     steps = len(played.simulated_qpos) - 1

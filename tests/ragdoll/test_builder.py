@@ -15,6 +15,7 @@ from physanim_jax.ragdoll import RagdollConfig, build_ragdoll, builder
 from physanim_jax.ragdoll.mapping import motion_to_qpos
 from physanim_jax.rig import quat
 from shared_data import DATA
+import mjcf_precision
 
 Z = np.array([0.0, 0.0, 1.0])
 LIMB_PARTS = ("leg", "arm", "hand", "head", "other")
@@ -55,7 +56,7 @@ def test_collider_kinds_match_model(character):
         (g,) = [g for g in range(m.ngeom) if m.geom_bodyid[g] == rd.body_ids[b]]
         assert m.geom_type[g] == types[c.kind]
         n = {"capsule": 2, "sphere": 1, "box": 3}[c.kind]
-        np.testing.assert_allclose(m.geom_size[g, :n], c.size[:n], rtol=1e-12)
+        np.testing.assert_allclose(m.geom_size[g, :n], c.size[:n], rtol=mjcf_precision.RTOL)
         if rd.topology.part[b] == "foot":
             assert c.kind == "box", rd.body_names[b]
         else:
@@ -234,7 +235,7 @@ def test_collider_volume_formulas():
 def test_mass_is_density_times_collider_volume(character):
     rd = character.ragdoll
     volumes = np.array([c.volume for c in rd.colliders])
-    np.testing.assert_allclose(rd.model.body_mass[rd.body_ids], 1000.0 * volumes, rtol=1e-6)
+    np.testing.assert_allclose(rd.model.body_mass[rd.body_ids], 1000.0 * volumes, rtol=mjcf_precision.VOLUME_RTOL)
     assert rd.model.body_mass[0] == 0.0
     half = character.build(density=500.0)
     np.testing.assert_allclose(half.body_masses, 0.5 * rd.body_masses, rtol=1e-9)
@@ -357,8 +358,8 @@ def test_gain_ratio_and_force_limits(character):
     np.testing.assert_allclose(rd.kd / rd.kp, 2 * cfg.zeta / cfg.omega, rtol=1e-12)
     assert np.all(rd.kp >= cfg.omega**2 * cfg.min_inertia * (1 - 1e-12))
     cap = cfg.torque_cap_fraction * rd.total_mass * 9.81 * rd.topology.extent
-    assert np.all(rd.force_limit > 0) and np.all(rd.force_limit <= cap * (1 + 1e-12))
-    np.testing.assert_allclose(rd.force_limit, np.minimum(rd.kp * cfg.max_torque_angle, cap), rtol=1e-12)
+    assert np.all(rd.force_limit > 0) and np.all(rd.force_limit <= cap * (1 + mjcf_precision.VOLUME_RTOL))
+    np.testing.assert_allclose(rd.force_limit, np.minimum(rd.kp * cfg.max_torque_angle, cap), rtol=mjcf_precision.VOLUME_RTOL)
 
 
 def cfg_cap(rd):
@@ -373,7 +374,7 @@ def test_gains_scale_with_omega_and_zeta(cmu):
     assert np.any(base.force_limit < cfg_cap(base))  # the paper's rule leaves weak hinges under the cap
     capped = cmu.build(torque_cap_fraction=0.01)
     cap = 0.01 * capped.total_mass * 9.81 * capped.topology.extent
-    np.testing.assert_allclose(capped.force_limit, cap, rtol=1e-12)
+    np.testing.assert_allclose(capped.force_limit, cap, rtol=mjcf_precision.VOLUME_RTOL)
 
 
 def test_gain_inertia_is_the_subtree_inertia_about_the_axis(character):
@@ -390,8 +391,8 @@ def test_gain_inertia_is_the_subtree_inertia_about_the_axis(character):
     cfg = rd.config
     floor = cfg.min_stiffness_fraction * rd.total_mass * 9.81 * data.subtree_com[rd.body_ids[0], 2]
     expected = np.maximum(cfg.omega**2 * np.maximum(inertia, cfg.min_inertia), floor)
-    np.testing.assert_allclose(rd.kp, expected, rtol=1e-6)
-    assert np.isclose(rd.kp.min(), floor, rtol=1e-6)  # distal hinges (ankles, wrists) sit on the floor
+    np.testing.assert_allclose(rd.kp, expected, rtol=mjcf_precision.RTOL)
+    assert np.isclose(rd.kp.min(), floor, rtol=mjcf_precision.VOLUME_RTOL)  # distal hinges (ankles, wrists) sit on the floor
 
 
 def test_stiffness_floor_scales_with_the_character(cmu):
@@ -429,7 +430,7 @@ def test_servo_armature_bounds_every_servo_frequency(character):
     rd = character.ragdoll
     cfg = rd.config
     armature = rd.model.dof_armature[rd.dof_adr]
-    np.testing.assert_allclose(armature, np.maximum(cfg.armature, rd.kp * (cfg.timestep / cfg.max_servo_omega_dt) ** 2), rtol=1e-9)
+    np.testing.assert_allclose(armature, np.maximum(cfg.armature, rd.kp * (cfg.timestep / cfg.max_servo_omega_dt) ** 2), rtol=mjcf_precision.RTOL)
     assert rd.model.opt.timestep == cfg.timestep
     assert _diverged_rollouts(rd) == 0
 
@@ -480,19 +481,19 @@ def test_actuators_drive_their_hinges(character):
         assert m.actuator_trnid[h, 0] == jid
         assert m.jnt_bodyid[jid] == rd.body_ids[rd.hinge_body[h]]
         assert m.jnt_qposadr[jid] == rd.qpos_adr[h] and m.jnt_dofadr[jid] == rd.dof_adr[h]
-        np.testing.assert_allclose(m.actuator_ctrlrange[h], m.jnt_range[jid])
-        np.testing.assert_allclose(m.actuator_forcerange[h], [-rd.force_limit[h], rd.force_limit[h]])
+        np.testing.assert_allclose(m.actuator_ctrlrange[h], m.jnt_range[jid], atol=mjcf_precision.ATOL_M)
+        np.testing.assert_allclose(m.actuator_forcerange[h], [-rd.force_limit[h], rd.force_limit[h]], rtol=mjcf_precision.RTOL)
     assert m.actuator_ctrllimited.all() and m.actuator_forcelimited.all()
     # Position servos: force = kp (ctrl - q) - kd qdot.
-    np.testing.assert_allclose(m.actuator_gainprm[:, 0], rd.kp)
-    np.testing.assert_allclose(m.actuator_biasprm[:, :3], np.stack([0 * rd.kp, -rd.kp, -rd.kd], axis=-1))
+    np.testing.assert_allclose(m.actuator_gainprm[:, 0], rd.kp, rtol=mjcf_precision.RTOL)
+    np.testing.assert_allclose(m.actuator_biasprm[:, :3], np.stack([0 * rd.kp, -rd.kp, -rd.kd], axis=-1), rtol=mjcf_precision.RTOL)
     # ...checked in the simulator, at rest (q = 0, qdot = 0): force = kp * ctrl, the target clamped
     # to the hinge's range (which need not hold the rest angle 0) and the force to its limit.
     data = mujoco.MjData(m)
     data.ctrl[:] = 0.1
     mujoco.mj_forward(m, data)
     target = np.clip(0.1, rd.lower, rd.upper)
-    np.testing.assert_allclose(data.actuator_force, np.clip(rd.kp * target, -rd.force_limit, rd.force_limit), rtol=1e-9)
+    np.testing.assert_allclose(data.actuator_force, np.clip(rd.kp * target, -rd.force_limit, rd.force_limit), rtol=mjcf_precision.RTOL)
 
 
 def test_mjcf_text_compiles_to_the_same_model(character):

@@ -9,6 +9,7 @@ import pytest
 from physanim_jax.ragdoll import dof
 from physanim_jax.ragdoll.mapping import motion_to_qpos
 from physanim_jax.rig import quat
+import mjcf_precision
 
 
 def random_axes(rng, n):
@@ -162,10 +163,10 @@ def test_limits_are_observed_range_plus_margin(character):
     joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in rd.hinge_names]
     assert sorted(joints) == hinge_joint_ids(m)
     assert all(m.jnt_limited[j] for j in joints)
-    np.testing.assert_allclose(m.jnt_range[joints, 0], rd.lower, atol=1e-12)
-    np.testing.assert_allclose(m.jnt_range[joints, 1], rd.upper, atol=1e-12)
+    np.testing.assert_allclose(m.jnt_range[joints, 0], rd.lower, atol=mjcf_precision.ATOL_M)
+    np.testing.assert_allclose(m.jnt_range[joints, 1], rd.upper, atol=mjcf_precision.ATOL_M)
     np.testing.assert_allclose(rd.lower, rd.rom.lower[rd.hinge_body, rd.hinge_axis])
-    np.testing.assert_allclose(m.jnt_axis[joints], rd.axes[rd.hinge_body, rd.hinge_axis], atol=1e-12)
+    np.testing.assert_allclose(m.jnt_axis[joints], rd.axes[rd.hinge_body, rd.hinge_axis], atol=mjcf_precision.ATOL_M)
 
 
 def test_limit_margin_changes_jnt_range(cmu):
@@ -173,8 +174,8 @@ def test_limit_margin_changes_jnt_range(cmu):
     base = cmu.ragdoll
     np.testing.assert_array_equal(wide.rom.kept, base.rom.kept)
     delta = np.deg2rad(15.0)
-    np.testing.assert_allclose(wide.model.jnt_range[1:, 0], base.model.jnt_range[1:, 0] - delta, atol=1e-12)
-    np.testing.assert_allclose(wide.model.jnt_range[1:, 1], base.model.jnt_range[1:, 1] + delta, atol=1e-12)
+    np.testing.assert_allclose(wide.model.jnt_range[1:, 0], base.model.jnt_range[1:, 0] - delta, atol=mjcf_precision.ATOL_M)
+    np.testing.assert_allclose(wide.model.jnt_range[1:, 1], base.model.jnt_range[1:, 1] + delta, atol=mjcf_precision.ATOL_M)
     tight = cmu.build(limit_margin_deg=0.0)
     np.testing.assert_allclose(tight.lower, base.rom.low[base.hinge_body, base.hinge_axis], atol=1e-12)
     np.testing.assert_allclose(tight.upper, base.rom.high[base.hinge_body, base.hinge_axis], atol=1e-12)

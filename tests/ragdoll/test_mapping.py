@@ -8,6 +8,7 @@ import pytest
 
 from physanim_jax.ragdoll import motion_to_qpos, pose_to_qpos, qpos_to_motion, qpos_to_pose
 from physanim_jax.rig import quat, skeleton
+import mjcf_precision
 
 
 def rotation_angle(a, b):
@@ -45,7 +46,7 @@ def test_clip_stays_inside_joint_limits(character):
     assert np.all(q >= m.jnt_range[hinges, 0] - 1e-12) and np.all(q <= m.jnt_range[hinges, 1] + 1e-12)
     # ...and by the margin, since the limits are the observed range widened by it.
     margin = np.deg2rad(rd.config.limit_margin_deg)
-    assert np.all(q >= m.jnt_range[hinges, 0] + margin - 1e-9) and np.all(q <= m.jnt_range[hinges, 1] - margin + 1e-9)
+    assert np.all(q >= m.jnt_range[hinges, 0] + margin - mjcf_precision.ATOL_M) and np.all(q <= m.jnt_range[hinges, 1] - margin + mjcf_precision.ATOL_M)
 
 
 def test_range_across_pi_stays_inside_limits(cmu):
@@ -156,8 +157,8 @@ def test_mujoco_bodies_follow_the_rig(character):
     qpos, tr, rot = round_trip(character)
     rt_pos, rt_rot = skeleton.forward_kinematics(rig, rot, tr)
     mj_pos, mj_rot = mujoco_bodies(rd, qpos)
-    np.testing.assert_allclose(mj_pos, rt_pos[:, kept], atol=1e-6)
-    assert rotation_angle(mj_rot, rt_rot[:, kept]).max() < 1e-6
+    np.testing.assert_allclose(mj_pos, rt_pos[:, kept], atol=mjcf_precision.ATOL_M)
+    assert rotation_angle(mj_rot, rt_rot[:, kept]).max() < mjcf_precision.ATOL_M
     fk_pos, _ = skeleton.motion_fk(rig, character.motions[0])
     err = np.linalg.norm(mj_pos - fk_pos[:, kept], axis=-1)
     assert err.max() < CLIP_TOLERANCE[character.name]
@@ -173,7 +174,7 @@ def test_cmu_legs_are_exact(cmu):
     qpos, _, _ = round_trip(cmu)
     mj_pos, _ = mujoco_bodies(rd, qpos)
     fk_pos, _ = skeleton.motion_fk(cmu.rig, cmu.motions[0])
-    np.testing.assert_allclose(mj_pos[:, legs], fk_pos[:, rd.topology.kept[legs]], atol=1e-6)
+    np.testing.assert_allclose(mj_pos[:, legs], fk_pos[:, rd.topology.kept[legs]], atol=mjcf_precision.ATOL_M)
 
 
 def test_nothing_merged_nothing_dropped_is_exact(character):
@@ -187,7 +188,7 @@ def test_nothing_merged_nothing_dropped_is_exact(character):
     offsets = np.broadcast_to(character.rig.offsets, motion.translations.shape).copy()
     offsets[:, 0] = motion.root_positions
     fk_pos, _ = skeleton.forward_kinematics(character.rig, motion.rotations, offsets)
-    np.testing.assert_allclose(mj_pos, fk_pos[:, rd.topology.kept], atol=1e-6)
+    np.testing.assert_allclose(mj_pos, fk_pos[:, rd.topology.kept], atol=mjcf_precision.ATOL_M)
 
 
 def test_qpos_to_motion_sets_unmodelled_joints_to_rest(cmu):

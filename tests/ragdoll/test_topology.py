@@ -8,6 +8,7 @@ import pytest
 
 from physanim_jax.ragdoll.config import DEFAULT_PRUNE
 from physanim_jax.rig import quat
+import mjcf_precision
 
 CMU_FINGERS = ("LFingers", "LThumb", "RFingers", "RThumb")
 CMU_HELPERS = ("LHipJoint", "RHipJoint", "lowerback", "lowerneck", "LeftCollar", "RightCollar", "lhand", "rhand")
@@ -86,12 +87,12 @@ def test_bodies_sit_at_their_rig_joints_at_rest(character):
     data = mujoco.MjData(rd.model)
     mujoco.mj_kinematics(rd.model, data)
     shift = data.xpos[rd.body_ids] - topo.rest_pos[topo.kept]
-    np.testing.assert_allclose(shift[:, :2], 0.0, atol=1e-9)
-    np.testing.assert_allclose(shift[:, 2], shift[0, 2], atol=1e-9)  # one vertical lift for all
+    np.testing.assert_allclose(shift[:, :2], 0.0, atol=mjcf_precision.ATOL_M)
+    np.testing.assert_allclose(shift[:, 2], shift[0, 2], atol=mjcf_precision.ATOL_M)  # one vertical lift for all
     lowest = min(c.lowest_z(data.xpos[i], data.xquat[i]) for c, i in zip(rd.colliders, rd.body_ids))
-    assert abs(lowest) < 1e-9
+    assert abs(lowest) < mjcf_precision.ATOL_M
     angle = quat.angle(quat.mul(quat.conj(data.xquat[rd.body_ids]), topo.rest_rot[topo.kept]))
-    assert angle.max() < 1e-9
+    assert angle.max() < mjcf_precision.ATOL_M
 
 
 def test_cmu_parts(cmu):
