@@ -161,7 +161,7 @@ def make_parser() -> argparse.ArgumentParser:
         "items",
         nargs="*",
         metavar="RIG|KEY=VALUE",
-        help="RIG: a BVH, USD (.usd/.usda/.usdc/.usdz) or DeepMimic character file (none: the bundled CMU walk); "
+        help="RIG: a BVH, USD (.usd/.usda/.usdc/.usdz), FBX, glTF (.glb/.gltf) or DeepMimic character file (none: the bundled CMU walk); "
         "KEY=VALUE: a field of the ragdoll or rig section, as `physanim train` takes it (e.g. ragdoll.density=900; "
         "every field and its default: physanim_jax.ragdoll.RagdollConfig, physanim_jax.train.RigSource)",
     )
@@ -195,10 +195,14 @@ def make_parser() -> argparse.ArgumentParser:
     )
     ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     ex.set_defaults(func=_export)
-    pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD or BVH)")
+    pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD, BVH or glTF)")
     _playback_args(pa)
     pa.add_argument(
-        "--out", required=True, metavar="FILE", help="result.usda|.usdc|.usd (both tracks in one stage) or result.bvh"
+        "--out",
+        required=True,
+        metavar="FILE",
+        help="result.usda|.usdc|.usd (both tracks in one stage), result.glb|.gltf (a glTF character's own file plus both "
+        "tracks as animations) or result.bvh",
     )
     pa.set_defaults(func=_play)
     rn = sub.add_parser(

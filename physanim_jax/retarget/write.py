@@ -5,6 +5,9 @@
   `physanim:tracking_error` on the simulated SkelRoot.
 - `.bvh`: BVH holds one skeleton, so the simulated clip goes to OUT, the reference to
   OUT_reference.bvh, and the tracking error to OUT_tracking_error.csv.
+- `.glb` / `.gltf`: on a character imported from glTF, a copy of its file (mesh, skin and
+  materials untouched) with two added animations, "simulated" and "reference"; on any other
+  character, a skeleton-only glTF with the same two animations.
 Every file is written atomically.
 """
 
@@ -17,14 +20,16 @@ from physanim_jax.io import atomic_write_text
 from physanim_jax.retarget.play import PlayResult
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")
+GLTF_SUFFIXES = (".glb", ".gltf")
+SUFFIXES = (".bvh", *USD_SUFFIXES, *GLTF_SUFFIXES)
 
 
 def check_output(out: str | os.PathLike) -> Path:
     """`out` if its format is known and its folder exists and is writable; else ValueError/OSError
     (checked before anything is simulated, so a bad path costs nothing)."""
     out = Path(out)
-    if out.suffix.lower() not in USD_SUFFIXES + (".bvh",):
-        raise ValueError(f"{out}: the output must end in .bvh, {', '.join(USD_SUFFIXES)}")
+    if out.suffix.lower() not in SUFFIXES:
+        raise ValueError(f"{out}: the output must end in {', '.join(SUFFIXES)}")
     folder = out.absolute().parent
     if not folder.is_dir():
         raise FileNotFoundError(f"{out}: folder {folder} does not exist")
@@ -46,6 +51,11 @@ def write_result(result: PlayResult, out: str | os.PathLike) -> list[Path]:
             extra={"simulated": {"tracking_error": result.tracking_error}},
         )
         return [out]
+    if out.suffix.lower() in GLTF_SUFFIXES:
+        from physanim_jax.rig.gltf import save_gltf
+
+        save_gltf(result.rig, {"simulated": result.simulated, "reference": result.reference}, out, source=gltf_source(result.rig))
+        return [out]
     from physanim_jax.rig.bvh import save_bvh
 
     ref = out.with_name(f"{out.stem}_reference.bvh")
@@ -58,3 +68,14 @@ def write_result(result: PlayResult, out: str | os.PathLike) -> list[Path]:
         "frame,time_s,tracking_error_m\n" + "".join(f"{i},{i * dt:.6f},{e:.6f}\n" for i, e in enumerate(result.tracking_error)),
     )
     return [out, ref, csv]
+
+
+def gltf_source(rig) -> str | None:
+    """The glTF file `rig` was imported from, to copy into a glTF result; None for a rig from
+    another format. A glTF character whose file has moved since training is an error, not a
+    silent skeleton-only result."""
+    if rig.source_format != "gltf":
+        return None
+    if not Path(rig.source).is_file():
+        raise FileNotFoundError(f"{rig.source}: the character's glTF file is gone; a glTF result copies its mesh and skin from it")
+    return rig.source

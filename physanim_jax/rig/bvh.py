@@ -33,6 +33,7 @@ from physanim_jax.rig.skeleton import (
     check_frames,
     check_import,
     check_scale,
+    checked_motion,
     forward_kinematics,
     naming,
     read_text,
@@ -473,7 +474,7 @@ def save_bvh(rig: Rig, motion: Motion, path: str | os.PathLike) -> None:
         cannot be written (more than 3 rotation channels, or the same axis twice in a row).
       OSError: `path` cannot be written (e.g. its folder does not exist).
     """
-    tr, rot = _checked_motion(rig, motion)
+    tr, rot = checked_motion(rig, motion)
     names = _bvh_names(rig.joint_names)
     source, why = (None, "") if rig.source_format != "bvh" else _bvh_layout(rig)
     if rig.source_format == "bvh" and source is None:
@@ -500,20 +501,6 @@ class _FileLayout(NamedTuple):
     base: np.ndarray  # [J, 3] the OFFSETs (file units) the self-check holds fixed components to
     offset_text: list[str]  # per joint, the numbers of its OFFSET line
     site_text: dict[int, str]  # per joint with an End Site, the numbers of the End Site's OFFSET line
-
-
-def _checked_motion(rig: Rig, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
-    """The motion's translations [T, J, 3] and rotations [T, J, 4] as float64; ValueError
-    unless they have the rig's joint count."""
-    n = rig.num_joints
-    tr = np.asarray(motion.translations, dtype=np.float64)
-    rot = np.asarray(motion.rotations, dtype=np.float64)
-    if tr.ndim != 3 or tr.shape[1] != n or rot.shape[:2] != tr.shape[:2]:
-        raise ValueError(
-            f"motion {motion.name!r} has {tr.shape[1] if tr.ndim == 3 else '?'} joints per frame, "
-            f"rig {rig.name!r} has {n}: they do not belong together"
-        )
-    return tr, rot
 
 
 def _bvh_names(joint_names: Sequence[str]) -> list[str]:

@@ -10,19 +10,43 @@ import numpy as np
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, name_list
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
+GLTF_SUFFIXES = (".glb", ".gltf")
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """"bvh", "usd" or "deepmimic" from the suffix (and, for .txt/.json, the content)."""
+    """"bvh", "usd", "fbx", "gltf" or "deepmimic" from the suffix."""
     path = str(path)
     suffix = os.path.splitext(path)[1].lower()
     if suffix == ".bvh":
         return "bvh"
     if suffix in USD_SUFFIXES:
         return "usd"
+    if suffix == ".fbx":
+        return "fbx"
+    if suffix in GLTF_SUFFIXES:
+        return "gltf"
     if suffix in (".txt", ".json"):
         return "deepmimic"
-    raise RigImportError(path, f"unknown rig format {suffix!r}; expected .bvh, {', '.join(USD_SUFFIXES)} or a DeepMimic .txt")
+    raise RigImportError(
+        path, f"unknown rig format {suffix!r}; expected .bvh, {', '.join(USD_SUFFIXES)}, .fbx, {', '.join(GLTF_SUFFIXES)} or a DeepMimic .txt"
+    )
+
+
+def _loader(fmt: str, path: str | os.PathLike):
+    """The `load_<format>(path, scale=...) -> (rig, motions)` reader of a multi-clip format."""
+    if fmt == "usd":
+        from physanim_jax.rig.usd import load_usd
+
+        return load_usd
+    if fmt == "fbx":
+        from physanim_jax.rig.fbx import load_fbx
+
+        return load_fbx
+    if fmt == "gltf":
+        from physanim_jax.rig.gltf import load_gltf
+
+        return load_gltf
+    raise RigImportError(path, f"a {fmt} file cannot add clips to a USD, FBX or glTF rig; pass clips in one of those formats")
 
 
 def is_deepmimic_motion(path: str | os.PathLike) -> bool:
@@ -41,9 +65,11 @@ def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] 
     """Read a rig and its clips.
 
     Args:
-      rig_path: a BVH file, a USD stage (.usd/.usda/.usdc/.usdz), or a DeepMimic character file.
-      motion_paths: extra clips of the same rig, in the rig's format. BVH and USD rig files
-        contribute their own animation first; a DeepMimic character needs its clips here.
+      rig_path: a BVH file, a USD stage (.usd/.usda/.usdc/.usdz), an FBX file, a glTF file
+        (.glb/.gltf), or a DeepMimic character file.
+      motion_paths: extra clips of the same rig. BVH, USD, FBX and glTF rig files contribute
+        their own animations first (their clips may come from any of USD, FBX and glTF); a
+        DeepMimic character needs its clips here.
       scale: metres per file unit; None reads it from the file or guesses from the height.
 
     Returns:
@@ -61,12 +87,11 @@ def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] 
             other_rig, m = bvh.load_bvh(p, scale=rig.source_info["scale"])
             check_same_rig(rig, other_rig, p)
             motions.append(m)
-    elif fmt == "usd":
-        from physanim_jax.rig import usd
-
-        rig, motions = usd.load_usd(rig_path, scale=scale)
+    elif fmt in ("usd", "fbx", "gltf"):
+        read = _loader(fmt, rig_path)
+        rig, motions = read(rig_path, scale=scale)
         for p in motion_paths:
-            other_rig, more = usd.load_usd(p, scale=scale)
+            other_rig, more = _loader(detect_format(p), p)(p, scale=scale)
             check_same_rig(rig, other_rig, p)
             motions.extend(more)
     else:

@@ -458,3 +458,60 @@ def auto_scale(rest_positions: np.ndarray, end_sites_world: np.ndarray | None = 
         return 1.0
     candidates = np.array([1.0, 0.01, 0.001, 0.0254, 0.056444])
     return float(candidates[np.argmin(np.abs(np.log(height * candidates / target_height)))])
+
+
+# --- shared by the importers and writers ---------------------------------------------------
+
+
+def world_matrices(local: np.ndarray, parents: np.ndarray, skel_world: np.ndarray, path: str, where: str) -> np.ndarray:
+    """[T, J, 4, 4] world matrices from parent-local ones (row-vector: child_local * parent_world);
+    RigImportError where a chain of scales composes past `LIMITS.max_value`."""
+    world = np.empty_like(local)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j, p in enumerate(parents):
+            world[:, j] = local[:, j] @ (skel_world if p < 0 else world[:, p])
+    return check_values(path, world, "composed joint-to-world entry", where)
+
+
+def locals_from_world(world: np.ndarray, parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid local (translations [T, J, 3], rotations [T, J, 4]) whose FK gives `world`'s positions.
+
+    Rotations are the polar (nearest-rotation) part of each world frame, which drops scale.
+    """
+    pos = world[..., 3, :3]
+    col = np.swapaxes(world[..., :3, :3], -1, -2)  # row-vector matrix -> column-vector
+    u, _, vt = np.linalg.svd(col)
+    # A mirroring frame (negative scale) has no rotation; flip the weakest axis to stay proper.
+    flip = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)
+    u[..., :, 2] *= flip[..., None]
+    q_world = quat.from_matrix(u @ vt)
+    tr = pos.copy()
+    rot = q_world.copy()
+    child = parents >= 0
+    par = parents[child]
+    tr[:, child] = quat.rotate(quat.conj(q_world[:, par]), pos[:, child] - pos[:, par])
+    rot[:, child] = quat.mul(quat.conj(q_world[:, par]), q_world[:, child])
+    return tr, rot
+
+
+def unique_name(name: str, used: set[str]) -> str:
+    """`name`, or `name_1`, `name_2`... the first not in `used` (which it joins)."""
+    out, k = name, 1
+    while out in used:
+        out, k = f"{name}_{k}", k + 1
+    used.add(out)
+    return out
+
+
+def checked_motion(rig: Rig, motion: Motion) -> tuple[np.ndarray, np.ndarray]:
+    """The motion's translations [T, J, 3] and rotations [T, J, 4] as float64; ValueError
+    unless they have the rig's joint count."""
+    n = rig.num_joints
+    tr = np.asarray(motion.translations, dtype=np.float64)
+    rot = np.asarray(motion.rotations, dtype=np.float64)
+    if tr.ndim != 3 or tr.shape[1] != n or rot.shape[:2] != tr.shape[:2]:
+        raise ValueError(
+            f"motion {motion.name!r} has {tr.shape[1] if tr.ndim == 3 else '?'} joints per frame, "
+            f"rig {rig.name!r} has {n}: they do not belong together"
+        )
+    return tr, rot

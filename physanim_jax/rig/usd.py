@@ -41,9 +41,12 @@ from physanim_jax.rig.skeleton import (
     check_scale,
     check_values,
     forward_kinematics,
+    locals_from_world,
     name_list,
     naming,
     topological_order,
+    unique_name,
+    world_matrices,
 )
 
 # Frames composed at once when reading an animation: bounds the [frames, joints, 4, 4] matrices.
@@ -110,7 +113,7 @@ def _load_usd(path: str, scale: float | None, skeleton: str | None) -> tuple[Rig
         raise RigImportError(path, "non-finite (NaN or inf) rest transforms", where=skel_path)
     check_values(path, rest_local, "rest transform entry", skel_path)
     check_values(path, skel_world, "Skeleton transform entry", skel_path)
-    rest_t, rest_q = _locals_from_world(_world_matrices(rest_local[None], parents, skel_world[None], path, skel_path), parents)
+    rest_t, rest_q = locals_from_world(world_matrices(rest_local[None], parents, skel_world[None], path, skel_path), parents)
 
     tcps = float(stage.GetTimeCodesPerSecond())
     # Every time code becomes at least one frame, so the time-code rate is a frame-rate bound.
@@ -329,44 +332,13 @@ def _read_motion(anim, skel, tokens, parents, rest_local, tcps, path) -> tuple[M
             check_values(path, worlds[f], "Skeleton transform entry", f"{anim_path}, time code {time.GetValue()}")
             local[f, targets[targets >= 0]] = m[targets >= 0]
         part = slice(start, start + len(chunk))
-        tr[part], rot[part] = _locals_from_world(_world_matrices(local, parents, worlds, path, anim_path), parents)
+        tr[part], rot[part] = locals_from_world(world_matrices(local, parents, worlds, path, anim_path), parents)
     start = None if times[0].IsEarliestTime() else float(times[0].GetValue())
     try:
         motion = Motion(name=anim.GetPrim().GetName(), fps=tcps * per_code, translations=tr, rotations=rot, cyclic=False, source=path)
     except RigImportError as e:
         raise RigImportError(path, e.problem, where=f"{anim_path}, {e.where}" if e.where else anim_path) from None
     return motion, start
-
-
-def _world_matrices(local: np.ndarray, parents: np.ndarray, skel_world: np.ndarray, path: str, where: str) -> np.ndarray:
-    """[T, J, 4, 4] world matrices from parent-local ones (row-vector: child_local * parent_world);
-    RigImportError where a chain of scales composes past `LIMITS.max_value`."""
-    world = np.empty_like(local)
-    with np.errstate(over="ignore", invalid="ignore"):
-        for j, p in enumerate(parents):
-            world[:, j] = local[:, j] @ (skel_world if p < 0 else world[:, p])
-    return check_values(path, world, "composed joint-to-world entry", where)
-
-
-def _locals_from_world(world: np.ndarray, parents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid local (translations [T, J, 3], rotations [T, J, 4]) whose FK gives `world`'s positions.
-
-    Rotations are the polar (nearest-rotation) part of each world frame, which drops scale.
-    """
-    pos = world[..., 3, :3]
-    col = np.swapaxes(world[..., :3, :3], -1, -2)  # row-vector matrix -> column-vector
-    u, _, vt = np.linalg.svd(col)
-    # A mirroring frame (negative scale) has no rotation; flip the weakest axis to stay proper.
-    flip = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)
-    u[..., :, 2] *= flip[..., None]
-    q_world = quat.from_matrix(u @ vt)
-    tr = pos.copy()
-    rot = q_world.copy()
-    child = parents >= 0
-    par = parents[child]
-    tr[:, child] = quat.rotate(quat.conj(q_world[:, par]), pos[:, child] - pos[:, par])
-    rot[:, child] = quat.mul(quat.conj(q_world[:, par]), q_world[:, child])
-    return tr, rot
 
 
 # --- writer ------------------------------------------------------------------------------
@@ -460,7 +432,7 @@ def _build_stage(rig: Rig, tracks: Mapping[str, Motion], extra: Mapping[str, Map
     tokens = Vt.TokenArray(conv["tokens"])
     used: set[str] = set()
     for i, (track, motion) in enumerate(tracks.items()):
-        root_name = _unique(_valid_name(f"{rig.name}_{track}"), used)
+        root_name = unique_name(_valid_name(f"{rig.name}_{track}"), used)
         root = UsdSkel.Root.Define(stage, f"/{root_name}")
         if i == 0:
             stage.SetDefaultPrim(root.GetPrim())
@@ -543,7 +515,7 @@ def _tokens_match(tokens: list[str], parents: np.ndarray) -> bool:
 def _hierarchy_tokens(rig: Rig) -> list[str]:
     """"Hips/Spine/..." joint paths from the hierarchy, names made valid and unique identifiers."""
     used: set[str] = set()
-    leaves = [_unique(_valid_name(n), used) for n in rig.joint_names]
+    leaves = [unique_name(_valid_name(n), used) for n in rig.joint_names]
     tokens: list[str] = []
     for j, p in enumerate(rig.parents):
         tokens.append(leaves[j] if p < 0 else f"{tokens[p]}/{leaves[j]}")
@@ -554,14 +526,6 @@ def _valid_name(name: str) -> str:
     """A valid USD identifier (prim name, joint path element): other characters become "_",
     and a leading digit is kept behind a "_" ("2nd.bone" -> "_2nd_bone")."""
     return Tf.MakeValidIdentifier("_" + name if name[:1].isdigit() else name)
-
-
-def _unique(name: str, used: set[str]) -> str:
-    out, k = name, 1
-    while out in used:
-        out, k = f"{name}_{k}", k + 1
-    used.add(out)
-    return out
 
 
 def _to_skeleton_space(rig: Rig, translations: np.ndarray, rotations: np.ndarray, conv: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

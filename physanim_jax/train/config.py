@@ -23,7 +23,7 @@ class RigSource:
     """Where the character comes from."""
 
     path: str | None = None
-    """BVH, USD or DeepMimic character file; None: the bundled CMU walk."""
+    """BVH, USD, FBX, glTF or DeepMimic character file; None: the bundled CMU walk."""
     motions: tuple[str, ...] = ()
     """Extra clips of the same rig (required for a DeepMimic character)."""
     scale: float | None = None

@@ -1,8 +1,9 @@
-"""The target animation rig: `play` on a trained checkpoint, the BVH and USD results, the
+"""The target animation rig: `play` on a trained checkpoint, the BVH, USD and glTF results, the
 reference-ragdoll round trip through the same writers, and bad input."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -16,6 +17,7 @@ from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.ragdoll.mapping import motion_to_qpos, qpos_to_motion
 from physanim_jax.rig import RigImportError, load, quat
 from physanim_jax.rig.bvh import load_bvh
+from physanim_jax.rig.gltf import load_gltf
 from physanim_jax.rig.usd import load_usd
 from physanim_jax.retarget.play import PlayResult, load_motions_for, play
 from physanim_jax.retarget.write import write_result
@@ -106,6 +108,54 @@ def test_reference_round_trip_usd(tmp_path):
     np.testing.assert_allclose(back[:, :3], qpos[:, :3], atol=1e-5)
     dq = quat.angle(quat.mul(quat.conj(back[:, 3:7]), qpos[:, 3:7]))
     assert np.max(dq) < 1e-4
+
+
+def test_gltf_result_of_a_non_gltf_character_is_skeleton_only(result, tmp_path):
+    (out,) = write_result(result, tmp_path / "out.glb")
+    rig, motions = load_gltf(out)
+    assert rig.joint_names == result.rig.joint_names and list(rig.parents) == list(result.rig.parents)
+    assert [m.name for m in motions] == ["simulated", "reference"]
+    for back, track in zip(motions, (result.simulated, result.reference)):
+        np.testing.assert_allclose(back.translations, track.translations, atol=1e-5)
+        np.testing.assert_allclose(np.abs(np.sum(back.rotations * track.rotations, axis=-1)), 1.0, atol=1e-6)
+
+
+def test_reference_round_trip_gltf_into_the_characters_own_file(tmp_path):
+    """On a glTF character the result is its own file plus two animations: the mesh, skin and
+    materials as they were, and the "reference" animation reads back as the source clip."""
+    from physanim_jax.ragdoll import build_ragdoll
+
+    source = DATA / "gltf" / "CesiumMan.glb"
+    rig, motions = load(source)
+    ragdoll = build_ragdoll(rig, motions)
+    qpos = motion_to_qpos(ragdoll, motions[0])
+    clip = qpos_to_motion(ragdoll, qpos, motions[0].fps)
+    (out,) = write_result(PlayResult(rig, clip, clip, np.zeros(len(qpos)), None, ragdoll, qpos, qpos), tmp_path / "r.glb")
+    pygltflib = pytest.importorskip("pygltflib")
+    old, new = pygltflib.GLTF2.load(str(source)), pygltflib.GLTF2.load(str(out))
+    assert [a.name for a in new.animations] == [a.name for a in old.animations] + ["simulated", "reference"]
+    old_json, new_json = json.loads(old.to_json()), json.loads(new.to_json())
+    for key in ("meshes", "skins", "materials", "images", "textures", "nodes"):
+        assert new_json.get(key) == old_json.get(key), key
+    assert new.binary_blob()[: len(old.binary_blob())] == old.binary_blob()  # new data only appended
+    _, back = load_gltf(out)
+    (ref,) = [m for m in back if m.name == "reference"]
+    np.testing.assert_allclose(motion_to_qpos(ragdoll, ref)[:, ragdoll.qpos_adr], qpos[:, ragdoll.qpos_adr], atol=1e-4)
+    np.testing.assert_allclose(ref.translations, clip.translations, atol=1e-4)
+
+
+def test_gltf_result_needs_the_characters_file(tmp_path):
+    from physanim_jax.ragdoll import build_ragdoll
+
+    shutil.copy(DATA / "gltf" / "CesiumMan.glb", tmp_path / "c.glb")
+    rig, motions = load(tmp_path / "c.glb")
+    ragdoll = build_ragdoll(rig, motions)
+    qpos = motion_to_qpos(ragdoll, motions[0])
+    clip = qpos_to_motion(ragdoll, qpos, motions[0].fps)
+    (tmp_path / "c.glb").unlink()
+    with pytest.raises(FileNotFoundError, match="c.glb: the character's glTF file is gone"):
+        write_result(PlayResult(rig, clip, clip, np.zeros(len(qpos)), None, ragdoll, qpos, qpos), tmp_path / "r.glb")
+    assert not (tmp_path / "r.glb").exists()
 
 
 def test_cli_play(trained_run, tmp_path, capsys):
