@@ -27,6 +27,14 @@ def test_ragdoll_deepmimic_with_motion(capsys):
     assert "Ragdoll of 'humanoid3d'" in capsys.readouterr().out
 
 
+@pytest.mark.parametrize("rig", ["fbx/cmu_131_01_walk_blender.fbx", "gltf/cmu_131_01_walk_blender.glb"])
+def test_ragdoll_from_fbx_and_gltf_is_the_bvhs(rig, capsys):
+    """The CMU walk as Blender wrote it gives the bundled BVH's ragdoll (units guessed from the
+    height, as the file's say 22 m)."""
+    assert main(["ragdoll", str(DATA / rig)]) == 0
+    assert _dof(capsys.readouterr().out) == 42
+
+
 def _dof(text):
     line = next(l for l in text.splitlines() if l.startswith("| This ragdoll"))
     return int(line.split("|")[3])
@@ -65,7 +73,9 @@ def test_ragdoll_overrides_after_options_and_rig_keys(tmp_path, capsys):
     "argv, message",
     [
         (["ragdoll", "/no/such/rig.bvh"], "/no/such/rig.bvh: cannot read file"),
-        (["ragdoll", "rig.fbx"], "unknown rig format '.fbx'"),
+        (["ragdoll", "rig.obj"], "unknown rig format '.obj'"),
+        (["ragdoll", "/no/such/rig.fbx"], "/no/such/rig.fbx: "),
+        (["ragdoll", "/no/such/rig.glb"], "/no/such/rig.glb: "),
         (["ragdoll", str(DATA / "deepmimic/humanoid3d.txt")], "no animation"),
         (["ragdoll", str(DATA / "deepmimic/motions/humanoid3d_walk.txt")], "pass the character file"),
         (["ragdoll", "--out", "/no/such/folder/r.xml"], "/no/such/folder does not exist"),
