@@ -36,8 +36,8 @@ class ClipLibrary(struct.PyTreeNode):
         velocity in world, its angular velocity in the root's frame).
       num_frames: [C] frames of each clip.
       cyclic: [C] whether each clip loops.
-      cycle: [C, 3] (dx, dy, dyaw) per-cycle root displacement of cyclic clips, in the frame of
-        the clip's first root heading.
+      cycle: [C, 3] (dx, dy, dyaw) per cycle of a cyclic clip: the SE(2) element carrying its
+        first root pose onto its last (world frame, as offsets are applied).
       dt: seconds between frames (the control step).
     """
 
@@ -64,11 +64,13 @@ def yaw_of(q: np.ndarray) -> np.ndarray:
 
 
 def _cycle(qpos: np.ndarray) -> np.ndarray:
-    """(dx, dy, dyaw) taking the first root pose to the last, in the first heading's frame."""
-    yaw0, yaw1 = yaw_of(qpos[0, 3:7]), yaw_of(qpos[-1, 3:7])
-    d = qpos[-1, :2] - qpos[0, :2]
-    c, s = np.cos(-yaw0), np.sin(-yaw0)
-    return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], quat.wrap_angle(yaw1 - yaw0)])
+    """The SE(2) element (x, y, yaw) that carries the first root pose onto the last, as
+    `playback_pose` applies an offset (about the world origin): turn by the heading change,
+    then move by what remains, so a loop continues exactly where the clip ended."""
+    dyaw = quat.wrap_angle(yaw_of(qpos[-1, 3:7]) - yaw_of(qpos[0, 3:7]))
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    p0, p1 = qpos[0, :2], qpos[-1, :2]
+    return np.array([p1[0] - (c * p0[0] - s * p0[1]), p1[1] - (s * p0[0] + c * p0[1]), dyaw])
 
 
 GROUND_PERCENTILE = 25.0

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from physanim_jax.kinematic import make_clip_library, playback_done, playback_pose, playback_reset, playback_step
+from physanim_jax.kinematic.clips import yaw_of
 from physanim_jax.ragdoll import build_ragdoll, motion_to_qpos
 from physanim_jax.rig import load, resample
 from shared_data import DATA
@@ -81,6 +82,29 @@ def test_cyclic_clip_loops_with_the_root_carried_forward(deepmimic):
     one_cycle = np.linalg.norm(roots[n - 1, :2] - roots[0, :2])
     assert np.linalg.norm(roots[-1, :2] - roots[0, :2]) > 2.5 * one_cycle > 1.0
     assert not bool(playback_done(lib, state))
+
+
+def test_a_loop_continues_where_the_clip_ended_whatever_its_start(deepmimic):
+    """The wrapped frame 0 puts the root exactly where the last frame had it, for clips that
+    start away from the origin and off heading 0 (walker_walk_forward starts at yaw 0.15)."""
+    ragdoll = deepmimic[0]
+    _, motions = load(
+        DATA / "deepmimic/humanoid3d.txt",
+        [DATA / "deepmimic/motions/walker_walk_forward.txt", DATA / "deepmimic/motions/walker_turn_left0.txt"],
+    )
+    lib = make_clip_library(ragdoll, motions, DT)
+    for c in range(len(motions)):
+        assert bool(lib.cyclic[c])
+        last = int(lib.num_frames[c]) - 1
+        start = playback_reset(lib, jax.random.key(0))._replace(clip=jnp.int32(c), frame=jnp.int32(last - 1))
+        wrapped = playback_step(lib, start)
+        assert int(wrapped.frame) == 0
+        q, _ = playback_pose(lib, wrapped)
+        expected = np.asarray(lib.qpos[c, last])
+        np.testing.assert_allclose(np.asarray(q[:3]), expected[:3], atol=1e-5)
+        heading = np.abs(np.sum(np.asarray(q[3:7]) * expected[3:7]))
+        assert np.isclose(yaw_of(np.asarray(q[3:7])), yaw_of(expected[3:7]), atol=1e-5), c
+        assert heading > 0.98  # the same heading; tilt may differ (mocap loops do not close)
 
 
 def test_non_cyclic_clip_ends_and_holds_its_last_frame(cmu):

@@ -1,0 +1,116 @@
+"""The desired trajectory from a joystick, pure JAX (vmappable, jittable).
+
+A `Command` (direction, speed, in world or in the character's frame) gives a goal velocity and
+facing; a `Trajectory` (the "simulation object" of Holden's motion matching: velocity with an
+acceleration state, facing with an angular velocity) follows the goal through critically damped
+springs, and `predict` evaluates those springs in closed form at future times, which is the
+trajectory part of a motion-matching query. `decay` is the same spring with a zero goal, used
+to fade inertialization offsets. `random_command` is the random joystick DReCon trains with.
+
+Springs use Holden's damping y = 2 ln 2 / halflife; every update is the exact solution for a
+constant goal, so k steps of dt equal one step of k dt.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+LN2 = 0.6931471805599453
+
+
+class Command(NamedTuple):
+    """A joystick command: `direction` [] (radians, world; relative to the character's heading
+    when `local`), `speed` [] (m/s), `local` [] bool."""
+
+    direction: jax.Array
+    speed: jax.Array
+    local: jax.Array
+
+
+def command(direction: float | jax.Array, speed: float | jax.Array, local: bool | jax.Array = False) -> Command:
+    """A `Command` with the dtypes the controller state holds (float32, float32, bool)."""
+    return Command(jnp.asarray(direction, jnp.float32), jnp.asarray(speed, jnp.float32), jnp.asarray(local, jnp.bool_))
+
+
+class Trajectory(NamedTuple):
+    """The desired motion's spring state, world frame: `velocity` [2] and `acceleration` [2]
+    (m/s, m/s^2, horizontal), `facing` [] (yaw, rad) and `angular_velocity` [] (rad/s)."""
+
+    velocity: jax.Array
+    acceleration: jax.Array
+    facing: jax.Array
+    angular_velocity: jax.Array
+
+
+def damping(halflife: float) -> float:
+    """Holden's spring damping y for a halflife (s)."""
+    return 2.0 * LN2 / halflife
+
+
+def wrap(a: jax.Array) -> jax.Array:
+    """Angles into [-pi, pi)."""
+    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
+
+
+def goal(cmd: Command, heading: jax.Array, facing: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(goal velocity [2] world, goal facing []) of a command for a character heading `heading`;
+    the goal facing is along the goal velocity, or the current `facing` when the stick is idle."""
+    direction = cmd.direction + jnp.where(cmd.local, heading, 0.0)
+    velocity = cmd.speed * jnp.stack([jnp.cos(direction), jnp.sin(direction)])
+    return velocity, jnp.where(cmd.speed > 1e-3, direction, facing)
+
+
+def spring_velocity(velocity, acceleration, goal_velocity, halflife: float, t):
+    """Critically damped velocity spring after `t` seconds: (displacement, velocity, acceleration),
+    the displacement being the exact integral of the velocity from 0 to t."""
+    y = damping(halflife)
+    j0 = velocity - goal_velocity
+    j1 = acceleration + j0 * y
+    e = jnp.exp(-y * t)
+    displacement = e * (-j1 / (y * y) + (-j0 - j1 * t) / y) + j1 / (y * y) + j0 / y + goal_velocity * t
+    return displacement, e * (j0 + j1 * t) + goal_velocity, e * (acceleration - j1 * y * t)
+
+
+def spring_angle(angle, angular_velocity, goal_angle, halflife: float, t):
+    """Critically damped angle spring after `t` seconds: (angle, angular velocity); the goal is
+    reached the short way round."""
+    y = damping(halflife)
+    j0 = wrap(angle - goal_angle)
+    j1 = angular_velocity + j0 * y
+    e = jnp.exp(-y * t)
+    return goal_angle + e * (j0 + j1 * t), e * (angular_velocity - j1 * y * t)
+
+
+def decay(x: jax.Array, v: jax.Array, halflife: float, t: float) -> tuple[jax.Array, jax.Array]:
+    """Offsets (x, v) decayed toward zero by a critically damped spring over `t` seconds."""
+    y = damping(halflife)
+    j1 = v + x * y
+    e = jnp.exp(-y * t)
+    return e * (x + j1 * t), e * (v - j1 * y * t)
+
+
+def trajectory_step(traj: Trajectory, goal_velocity, goal_facing, halflife: float, dt: float) -> Trajectory:
+    """The spring state one step of `dt` later (the displacement is not kept: the character's
+    own root says where it is)."""
+    _, velocity, acceleration = spring_velocity(traj.velocity, traj.acceleration, goal_velocity, halflife, dt)
+    facing, angular_velocity = spring_angle(traj.facing, traj.angular_velocity, goal_facing, halflife, dt)
+    return Trajectory(velocity, acceleration, wrap(facing), angular_velocity)
+
+
+def predict(traj: Trajectory, goal_velocity, goal_facing, halflife: float, times: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The desired trajectory at future `times` [K] (s) for a constant goal: (displacements
+    [K, 2] world, from the present position; facings [K] yaw)."""
+    displacement, _, _ = spring_velocity(traj.velocity, traj.acceleration, goal_velocity, halflife, times[:, None])
+    facing, _ = spring_angle(traj.facing, traj.angular_velocity, goal_facing, halflife, times)
+    return displacement, facing
+
+
+def random_command(key: jax.Array, speed_range: tuple[float, float]) -> Command:
+    """A random world-frame command: direction uniform on the circle, speed uniform in `speed_range`."""
+    key_dir, key_speed = jax.random.split(key)
+    direction = jax.random.uniform(key_dir, (), jnp.float32, -jnp.pi, jnp.pi)
+    speed = jax.random.uniform(key_speed, (), jnp.float32, speed_range[0], speed_range[1])
+    return Command(direction, speed, jnp.bool_(False))

@@ -1,0 +1,539 @@
+"""Motion matching (Clavet 2016; Holden's open implementation; DReCon's kinematic controller).
+
+Host side, once: `build_database` turns a `ClipLibrary` and its `Ragdoll` into a feature
+database: per frame, in the character frame (a smoothed root heading on the ground), the feet's
+positions and velocities, the root's velocity, and the future trajectory (positions and
+facings at three horizons), normalised per group with Holden's weights. The ragdoll is needed
+besides the library for the foot kinematics and to find the feet (its topology's "foot" parts);
+the library gives exactly the frames the controller plays, at the control rate.
+
+Device side, pure JAX over an explicit `MatchingState` (vmappable, jittable):
+`matching_reset`, `matching_start`, `matching_step` (random joystick, or an explicit
+`Command`), `matching_pose`, `matching_desired_velocity`, `matching_flags`;
+`make_motion_matching` packs them as a `KinematicController`. Each step the joystick moves the
+desired trajectory (`joystick`); on schedule (every 0.1 s, when the command changes, at a clip
+end) the database is searched by brute force for the frame whose features are nearest to the
+query (the playing frame's pose features + the desired trajectory made local), staying on the
+playing frame winning ties; a transition re-roots the new clip under the character and starts
+inertialization offsets that hide the jump and decay with a critically damped spring (loop
+wraps get the same treatment: the mocap loops do not close exactly).
+
+Cyclic clips differ from Holden's (60 Hz, long takes): ours are single 1 s loops, so the future
+trajectory runs on through the loop (with the clip's per-cycle SE(2) displacement, exactly as
+playback loops) instead of clamping at the end, and every frame of a cyclic clip is a
+candidate; the end-clamp and end margin apply to non-cyclic clips only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+
+from physanim_jax.kinematic.clips import (
+    ClipLibrary,
+    KinematicController,
+    PlaybackState,
+    playback_pose,
+    playback_reset,
+    playback_step,
+    yaw_of,
+)
+from physanim_jax.kinematic.joystick import Command, Trajectory, decay, goal, predict, random_command, trajectory_step
+from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.rig import quat
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchingConfig:
+    """Motion matching settings (times in seconds, converted to control steps on the host)."""
+
+    horizons: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0, 1.0)
+    """Future trajectory sample times (Holden's +20/+40/+60 frames at 60 Hz)."""
+    foot_position_weight: float = 0.75
+    foot_velocity_weight: float = 1.0
+    hip_velocity_weight: float = 1.0
+    trajectory_position_weight: float = 1.0
+    trajectory_direction_weight: float = 1.5
+    heading_window: float = 0.5
+    """Width of the moving average that smooths the root's position and heading into the
+    character frame (the pelvis sways and twists each step; Holden smooths over ~1 s)."""
+    search_every: float = 0.1
+    """Seconds between scheduled searches (Holden: 0.1 s)."""
+    exclude_window: float = 0.2
+    """Frames of the playing clip within this time of the playing frame are never candidates
+    (Holden: 20 frames at 60 Hz; shorter here because our loops last 0.8-1.3 s)."""
+    end_margin: float = 1.0 / 3.0
+    """Non-cyclic clips: frames this close to the end are never candidates."""
+    inertialization_halflife: float = 0.1
+    trajectory_halflife: float = 0.27
+    """Halflife of the velocity and facing springs of the desired trajectory."""
+    command_interval: tuple[float, float] = (1.5, 5.0)
+    """Random joystick: seconds between new commands, uniform in this range."""
+    speed_range: tuple[float, float] = (0.8, 3.5)
+    """Random joystick: speed (m/s), uniform in this range (our clips walk at ~1, run at ~3.5)."""
+    command_tolerance: float = 1e-3
+    """An explicit command differing from the last by more than this (rad, m/s) forces a search."""
+
+
+class MotionDatabase(struct.PyTreeNode):
+    """The feature database and the tables the device step indexes.
+
+    Attributes:
+      library: the clips played (`ClipLibrary`).
+      features: [C, T, F] normalised features per clip and frame; layout `groups`.
+      mean, scale: [F] normalisation: features = (raw - mean) / scale.
+      candidate: [C, T] frames a search may jump to.
+      frame: [C, T, 3] the character frame (x, y, heading) in the clip's coordinates.
+      frame_velocity: [C, T, 3] its rate of change (vx, vy, yaw rate).
+      period: [C] frames of one loop (cyclic clips: T_c - 1, whose last frame repeats the first;
+        others: T_c), for the distance between frames.
+      qpos_adr, dof_adr: [H] hinge addresses in qpos / qvel.
+      feet: body indices of the feet whose features are matched.
+      groups: (name, start, stop) of each feature group.
+      horizons: future trajectory samples, in control steps.
+      search_every, exclude_window: in control steps.
+      config: the `MatchingConfig` it was built with.
+    """
+
+    library: ClipLibrary
+    features: jax.Array
+    mean: jax.Array
+    scale: jax.Array
+    candidate: jax.Array
+    frame: jax.Array
+    frame_velocity: jax.Array
+    period: jax.Array
+    qpos_adr: jax.Array
+    dof_adr: jax.Array
+    feet: tuple[int, ...] = struct.field(pytree_node=False)
+    groups: tuple[tuple[str, int, int], ...] = struct.field(pytree_node=False)
+    horizons: tuple[int, ...] = struct.field(pytree_node=False)
+    search_every: int = struct.field(pytree_node=False)
+    exclude_window: int = struct.field(pytree_node=False)
+    config: MatchingConfig = struct.field(pytree_node=False)
+
+    @property
+    def trajectory_start(self) -> int:
+        """Index of the first trajectory feature: the features before it describe the pose."""
+        return dict((n, a) for n, a, _ in self.groups)["trajectory_position"]
+
+
+class PoseOffsets(NamedTuple):
+    """Inertialization offsets in the tangent space [nv]: x = (root position (3, world), root
+    rotation (3, rotation vector, world, applied on the left), hinge angles (H)); v = (root
+    linear velocity (3, world), root angular velocity (3, world), hinge velocities (H))."""
+
+    x: jax.Array
+    v: jax.Array
+
+
+class MatchingState(NamedTuple):
+    """One motion-matching character.
+
+    Attributes:
+      playback: the playing clip, frame and SE(2) root offset (`PlaybackState`).
+      offsets: inertialization offsets added to the played pose (`PoseOffsets`).
+      trajectory: the desired trajectory's spring state (`joystick.Trajectory`).
+      command: the joystick (`joystick.Command`).
+      timer: [] control steps until the random joystick draws a new command.
+      since_search: [] control steps since the last search.
+      key: the random joystick's PRNG key.
+    """
+
+    playback: PlaybackState
+    offsets: PoseOffsets
+    trajectory: Trajectory
+    command: Command
+    timer: jax.Array
+    since_search: jax.Array
+    key: jax.Array
+
+
+# ---------------------------------------------------------------------------------------------
+# Host side: the database.
+
+
+def foot_bodies(ragdoll: Ragdoll) -> tuple[int, ...]:
+    """The first foot body of each leg (a "foot" part whose parent is not one), in body order."""
+    topo = ragdoll.topology
+    parent_part = [topo.part[p] if p >= 0 else None for p in topo.parent]
+    feet = tuple(b for b, p in enumerate(topo.part) if p == "foot" and parent_part[b] != "foot")
+    if not feet:
+        raise ValueError("motion matching needs the ragdoll's feet: its topology has no 'foot' part")
+    return feet
+
+
+def _se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a * b of (x, y, yaw) elements [..., 3]."""
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    return np.stack([x, y, a[..., 2] + b[..., 2]], -1)
+
+
+def _se2_inverse(a: np.ndarray) -> np.ndarray:
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack([-(c * a[..., 0] + s * a[..., 1]), s * a[..., 0] - c * a[..., 1], -a[..., 2]], -1)
+
+
+def _root_track(raw: np.ndarray, cyclic: bool, cycle: np.ndarray, first: int, last: int) -> np.ndarray:
+    """Root (x, y, yaw) [last - first + 1, 3] at frames first..last of a clip with frames `raw`
+    [n, 3]: a cyclic clip loops as playback does (frame m P + r is cycle^m * raw[r]); others
+    hold their end frames."""
+    n = len(raw)
+    out = []
+    for k in range(first, last + 1):
+        if not cyclic:
+            out.append(raw[min(max(k, 0), n - 1)])
+            continue
+        m, r = divmod(k, n - 1)
+        step = cycle if m >= 0 else _se2_inverse(cycle)
+        g = np.zeros(3)
+        for _ in range(abs(m)):
+            g = _se2_compose(g, step)
+        out.append(_se2_compose(g, raw[r]))
+    track = np.array(out)
+    track[:, 2] = np.unwrap(track[:, 2])
+    return track
+
+
+def _local(heading: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Horizontal parts of vectors v [T, ..., 2 or 3] rotated by -heading [T]."""
+    c, s = np.cos(heading), np.sin(heading)
+    c, s = c.reshape((-1,) + (1,) * (v.ndim - 2)), s.reshape((-1,) + (1,) * (v.ndim - 2))
+    out = v.copy()
+    out[..., 0] = c * v[..., 0] + s * v[..., 1]
+    out[..., 1] = -s * v[..., 0] + c * v[..., 1]
+    return out
+
+
+def _foot_positions(ragdoll: Ragdoll, qpos: np.ndarray, feet: Sequence[int]) -> np.ndarray:
+    """[T, F, 3] world positions of the foot bodies per frame (MuJoCo's C kinematics)."""
+    data = mujoco.MjData(ragdoll.model)
+    ids = ragdoll.body_ids[list(feet)]
+    out = np.empty((len(qpos), len(feet), 3))
+    for t, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(ragdoll.model, data)
+        out[t] = data.xpos[ids]
+    return out
+
+
+def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfig = MatchingConfig()) -> MotionDatabase:
+    """The motion-matching database of every frame of `library` (host side, NumPy)."""
+    dt = library.dt
+    horizons = tuple(max(1, round(h / dt)) for h in config.horizons)
+    half = max(0, round(config.heading_window / dt)) // 2
+    margin = max(1, round(config.end_margin / dt))
+    feet = foot_bodies(ragdoll)
+    qpos_all, qvel_all = np.asarray(library.qpos, np.float64), np.asarray(library.qvel, np.float64)
+    num_frames, cyclic_all = np.asarray(library.num_frames), np.asarray(library.cyclic)
+    cycles = np.asarray(library.cycle, np.float64)
+    num_clips, length = qpos_all.shape[:2]
+
+    raw = np.zeros((num_clips, length, 6 * len(feet) + 3 + 4 * len(horizons)))
+    frame = np.zeros((num_clips, length, 3))
+    frame_velocity = np.zeros((num_clips, length, 3))
+    candidate = np.zeros((num_clips, length), bool)
+    valid = np.zeros((num_clips, length), bool)
+    period = np.zeros(num_clips, np.int32)
+    for c in range(num_clips):
+        n, cyclic = int(num_frames[c]), bool(cyclic_all[c])
+        q, v = qpos_all[c, :n], qvel_all[c, :n]
+        root = np.stack([q[:, 0], q[:, 1], np.unwrap(yaw_of(q[:, 3:7]))], -1)
+        track = _root_track(root, cyclic, cycles[c], -half, n + max(horizons) + half)
+        kernel = np.full(2 * half + 1, 1.0 / (2 * half + 1))
+        smooth = np.stack([np.convolve(track[:, i], kernel, "valid") for i in range(3)], -1)  # frames 0..n+max(h)
+
+        def future(k, n=n, cyclic=cyclic, smooth=smooth):
+            idx = np.arange(n) + k
+            return smooth[idx if cyclic else np.minimum(idx, n - 1)]
+
+        now = smooth[:n]
+        heading = now[:, 2]
+        feet_pos = _foot_positions(ragdoll, q, feet)
+        feet_vel = np.diff(feet_pos, axis=0, append=feet_pos[-1:]) / dt
+        feet_vel[-1] = feet_vel[-2]  # the last frame has no successor: hold the previous velocity
+        feet_pos = feet_pos - np.concatenate([now[:, None, :2], np.zeros((n, 1, 1))], -1)
+        traj_pos = np.stack([_local(heading, future(k)[:, :2] - now[:, :2]) for k in horizons], 1)
+        turn = np.stack([future(k)[:, 2] - heading for k in horizons], 1)
+        traj_dir = np.stack([np.cos(turn), np.sin(turn)], -1)
+        rows = np.concatenate(
+            [
+                _local(heading, feet_pos).reshape(n, -1),
+                _local(heading, feet_vel).reshape(n, -1),
+                _local(heading, v[:, :3]),
+                traj_pos.reshape(n, -1),
+                traj_dir.reshape(n, -1),
+            ],
+            -1,
+        )
+        raw[c] = np.concatenate([rows, np.repeat(rows[-1:], length - n, 0)])
+        frame[c] = np.concatenate([now, np.repeat(now[-1:], length - n, 0)])
+        vel = (smooth[1 : n + 1] - smooth[:n]) / dt
+        frame_velocity[c] = np.concatenate([vel, np.repeat(vel[-1:], length - n, 0)])
+        played = n - 1 if cyclic else n  # a cyclic clip's last frame repeats its first and never plays
+        valid[c, :played] = True
+        candidate[c, : (played if cyclic else max(1, n - margin))] = True
+        period[c] = played
+
+    sizes = [
+        ("foot_position", 3 * len(feet), config.foot_position_weight),
+        ("foot_velocity", 3 * len(feet), config.foot_velocity_weight),
+        ("hip_velocity", 3, config.hip_velocity_weight),
+        ("trajectory_position", 2 * len(horizons), config.trajectory_position_weight),
+        ("trajectory_direction", 2 * len(horizons), config.trajectory_direction_weight),
+    ]
+    rows = raw[valid]
+    mean = rows.mean(0)
+    std = rows.std(0)
+    scale = np.empty_like(mean)
+    groups, start = [], 0
+    for name, size, weight in sizes:
+        group_std = std[start : start + size].mean()
+        scale[start : start + size] = (group_std if group_std > 1e-8 else 1.0) / weight
+        groups.append((name, start, start + size))
+        start += size
+
+    return MotionDatabase(
+        library=library,
+        features=jnp.asarray((raw - mean) / scale, jnp.float32),
+        mean=jnp.asarray(mean, jnp.float32),
+        scale=jnp.asarray(scale, jnp.float32),
+        candidate=jnp.asarray(candidate),
+        frame=jnp.asarray(frame, jnp.float32),
+        frame_velocity=jnp.asarray(frame_velocity, jnp.float32),
+        period=jnp.asarray(period, jnp.int32),
+        qpos_adr=jnp.asarray(ragdoll.qpos_adr, jnp.int32),
+        dof_adr=jnp.asarray(ragdoll.dof_adr, jnp.int32),
+        feet=feet,
+        groups=tuple(groups),
+        horizons=horizons,
+        search_every=max(1, round(config.search_every / dt)),
+        exclude_window=round(config.exclude_window / dt),
+        config=config,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Device side: search.
+
+
+def _compose(a: jax.Array, b: jax.Array) -> jax.Array:
+    """SE(2) product a * b of (x, y, yaw) elements [3]."""
+    c, s = jnp.cos(a[2]), jnp.sin(a[2])
+    return jnp.stack([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
+
+
+def _inverse(a: jax.Array) -> jax.Array:
+    c, s = jnp.cos(a[2]), jnp.sin(a[2])
+    return jnp.stack([-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2]])
+
+
+def character_frame(db: MotionDatabase, playback: PlaybackState) -> jax.Array:
+    """The character frame (x, y, heading) [3] in the world at a playback state."""
+    return _compose(playback.offset, db.frame[playback.clip, playback.frame])
+
+
+def query(db: MotionDatabase, state: MatchingState) -> jax.Array:
+    """The normalised query [F]: the playing frame's pose features, then the desired trajectory
+    (`joystick.predict` at the horizons) in the character frame."""
+    pb = state.playback
+    here = character_frame(db, pb)
+    goal_velocity, goal_facing = goal(state.command, here[2], state.trajectory.facing)
+    times = jnp.asarray(db.horizons, jnp.float32) * db.library.dt
+    displacement, facing = predict(state.trajectory, goal_velocity, goal_facing, db.config.trajectory_halflife, times)
+    c, s = jnp.cos(here[2]), jnp.sin(here[2])
+    local = jnp.stack([c * displacement[:, 0] + s * displacement[:, 1], -s * displacement[:, 0] + c * displacement[:, 1]], -1)
+    direction = jnp.stack([jnp.cos(facing - here[2]), jnp.sin(facing - here[2])], -1)
+    start = db.trajectory_start
+    trajectory = (jnp.concatenate([local.ravel(), direction.ravel()]) - db.mean[start:]) / db.scale[start:]
+    return jnp.concatenate([db.features[pb.clip, pb.frame, :start], trajectory])
+
+
+def search(
+    db: MotionDatabase, q: jax.Array, clip: jax.Array, frame: jax.Array, force: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Brute-force nearest neighbour of the query `q` [F] over every candidate frame, frames of
+    the playing clip within `exclude_window` of `frame` left out; the playing frame's own cost
+    seeds the best, so staying wins ties (unless `force`, e.g. at a clip end).
+    Returns (clip, frame, switched)."""
+    cost = jnp.sum(jnp.square(db.features - q), -1)  # [C, T]
+    length = cost.shape[1]
+    distance = jnp.abs(jnp.arange(length) - frame)
+    distance = jnp.where(db.library.cyclic[clip], jnp.minimum(distance, db.period[clip] - distance), distance)
+    near = (jnp.arange(cost.shape[0])[:, None] == clip) & (distance <= db.exclude_window)
+    cost = jnp.where(db.candidate & ~near, cost, jnp.inf).ravel()
+    best = jnp.argmin(cost)
+    stay = jnp.where(force, jnp.inf, jnp.sum(jnp.square(db.features[clip, frame] - q)))
+    switched = cost[best] < stay
+    return jnp.where(switched, best // length, clip), jnp.where(switched, best % length, frame), switched
+
+
+# ---------------------------------------------------------------------------------------------
+# Device side: inertialization.
+
+
+def _quat_exp(r: jax.Array) -> jax.Array:
+    """Unit quaternion of a rotation vector [3]."""
+    angle = jnp.linalg.norm(r)
+    safe = jnp.where(angle < 1e-8, 1.0, angle)
+    s = jnp.where(angle < 1e-8, 0.5, jnp.sin(0.5 * safe) / safe)
+    return jnp.concatenate([jnp.cos(0.5 * angle)[None], s * r])
+
+
+def _quat_log(q: jax.Array) -> jax.Array:
+    """Rotation vector [3] of a unit quaternion, the short way round."""
+    q = jnp.where(q[0] < 0.0, -q, q)
+    s = jnp.linalg.norm(q[1:])
+    safe = jnp.where(s < 1e-8, 1.0, s)
+    return jnp.where(s < 1e-8, 2.0 * q[1:], q[1:] * (2.0 * jnp.arctan2(s, q[0]) / safe))
+
+
+def apply_offsets(db: MotionDatabase, qpos: jax.Array, qvel: jax.Array, offsets: PoseOffsets) -> tuple[jax.Array, jax.Array]:
+    """A pose (qpos [nq], qvel [nv]) with inertialization offsets added."""
+    rot = quat.mul(_quat_exp(offsets.x[3:6]), qpos[3:7])
+    angular = quat.rotate(qpos[3:7], qvel[3:6]) + offsets.v[3:6]  # MuJoCo's root angular velocity is local
+    qpos = qpos.at[:3].add(offsets.x[:3]).at[3:7].set(rot).at[db.qpos_adr].add(offsets.x[6:])
+    qvel = qvel.at[:3].add(offsets.v[:3]).at[3:6].set(quat.rotate(quat.conj(rot), angular)).at[db.dof_adr].add(offsets.v[6:])
+    return qpos, qvel
+
+
+def pose_difference(db: MotionDatabase, src: tuple[jax.Array, jax.Array], dst: tuple[jax.Array, jax.Array]) -> PoseOffsets:
+    """The offsets that take pose `dst` to pose `src` (each (qpos, qvel)): apply_offsets(dst, d) == src."""
+    (sq, sv), (dq, dv) = src, dst
+    x = jnp.concatenate([sq[:3] - dq[:3], _quat_log(quat.mul(sq[3:7], quat.conj(dq[3:7]))), sq[db.qpos_adr] - dq[db.qpos_adr]])
+    angular = quat.rotate(sq[3:7], sv[3:6]) - quat.rotate(dq[3:7], dv[3:6])
+    v = jnp.concatenate([sv[:3] - dv[:3], angular, sv[db.dof_adr] - dv[db.dof_adr]])
+    return PoseOffsets(x, v)
+
+
+# ---------------------------------------------------------------------------------------------
+# Device side: the controller.
+
+
+def _command_steps(db: MotionDatabase, key: jax.Array) -> jax.Array:
+    lo, hi = (max(1, round(t / db.library.dt)) for t in db.config.command_interval)
+    return jax.random.randint(key, (), lo, max(lo, hi) + 1)
+
+
+def matching_start(db: MotionDatabase, playback: PlaybackState, key: jax.Array) -> MatchingState:
+    """A state playing `playback`, no offsets, the desired trajectory moving as the clip does
+    there, a random command; `key` seeds the random joystick. The first step searches."""
+    key, key_command, key_timer = jax.random.split(key, 3)
+    here = character_frame(db, playback)
+    rate = db.frame_velocity[playback.clip, playback.frame]
+    c, s = jnp.cos(playback.offset[2]), jnp.sin(playback.offset[2])
+    velocity = jnp.stack([c * rate[0] - s * rate[1], s * rate[0] + c * rate[1]])
+    nv = db.library.qvel.shape[-1]
+    return MatchingState(
+        playback=playback,
+        offsets=PoseOffsets(jnp.zeros(nv, jnp.float32), jnp.zeros(nv, jnp.float32)),
+        trajectory=Trajectory(velocity, jnp.zeros(2, jnp.float32), here[2], rate[2]),
+        command=random_command(key_command, db.config.speed_range),
+        timer=_command_steps(db, key_timer),
+        since_search=jnp.int32(db.search_every),
+        key=key,
+    )
+
+
+def matching_reset(db: MotionDatabase, key: jax.Array) -> MatchingState:
+    """A random clip at a random frame (as `playback_reset`), then `matching_start`."""
+    key_playback, key = jax.random.split(key)
+    return matching_start(db, playback_reset(db.library, key_playback), key)
+
+
+def _same(a: Command, b: Command, tolerance: float) -> jax.Array:
+    return (jnp.abs(jnp.mod(a.direction - b.direction + jnp.pi, 2 * jnp.pi) - jnp.pi) <= tolerance) & (
+        jnp.abs(a.speed - b.speed) <= tolerance
+    ) & (a.local == b.local)
+
+
+def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None = None) -> MatchingState:
+    """One control step. `cmd`: the joystick now (scripted play); None: the random joystick
+    (a new world-frame command at random intervals, `MatchingConfig.command_interval`)."""
+    cfg, dt, pb = db.config, db.library.dt, state.playback
+    key, timer = state.key, state.timer
+    if cmd is None:
+        key, key_command, key_timer = jax.random.split(key, 3)
+        draw = timer <= 1
+        new = random_command(key_command, cfg.speed_range)
+        cmd = jax.tree.map(lambda a, b: jnp.where(draw, a, b), new, state.command)
+        timer = jnp.where(draw, _command_steps(db, key_timer), timer - 1)
+        changed = draw
+    else:
+        cmd = Command(*(jnp.asarray(a, b.dtype) for a, b in zip(cmd, state.command)))
+        changed = ~_same(cmd, state.command, cfg.command_tolerance)
+
+    here = character_frame(db, pb)
+    goal_velocity, goal_facing = goal(cmd, here[2], state.trajectory.facing)
+    trajectory = trajectory_step(state.trajectory, goal_velocity, goal_facing, cfg.trajectory_halflife, dt)
+    state = state._replace(command=cmd, trajectory=trajectory, timer=timer, key=key)
+
+    at_end = ~db.candidate[pb.clip, pb.frame]
+    due = (state.since_search + 1 >= db.search_every) | changed | at_end
+    clip, frame, switched = search(db, query(db, state), pb.clip, pb.frame, at_end)
+    switched = switched & due
+    # Re-root the new clip so its character frame lands on the current one.
+    offset = _compose(here, _inverse(db.frame[clip, frame]))
+    dst = PlaybackState(clip=clip, frame=frame, offset=offset)
+    src_pose = apply_offsets(db, *playback_pose(db.library, pb), state.offsets)
+    jumped = pose_difference(db, src_pose, playback_pose(db.library, dst))
+    offsets = jax.tree.map(lambda a, b: jnp.where(switched, a, b), jumped, state.offsets)
+    playback = jax.tree.map(lambda a, b: jnp.where(switched, a, b), dst, pb)
+
+    # A loop wrap is a transition too: our mocap loops do not close exactly (up to 0.9 rad on a
+    # hinge, 0.15 m on the root), so the seam between the last frame and the first is hidden
+    # the same way.
+    nxt = playback_step(db.library, playback)
+    unwrapped = playback._replace(frame=jnp.minimum(playback.frame + 1, db.library.num_frames[playback.clip] - 1))
+    wrapped = nxt.frame != unwrapped.frame
+    seam = pose_difference(db, apply_offsets(db, *playback_pose(db.library, unwrapped), offsets), playback_pose(db.library, nxt))
+    offsets = jax.tree.map(lambda a, b: jnp.where(wrapped, a, b), seam, offsets)
+
+    x, v = decay(offsets.x, offsets.v, cfg.inertialization_halflife, dt)
+    return state._replace(
+        playback=nxt,
+        offsets=PoseOffsets(x, v),
+        since_search=jnp.where(due, 0, state.since_search + 1).astype(jnp.int32),
+    )
+
+
+def matching_pose(db: MotionDatabase, state: MatchingState) -> tuple[jax.Array, jax.Array]:
+    """The reference ragdoll's (qpos [nq], qvel [nv]): the played frame plus the offsets."""
+    return apply_offsets(db, *playback_pose(db.library, state.playback), state.offsets)
+
+
+def matching_desired_velocity(db: MotionDatabase, state: MatchingState) -> jax.Array:
+    """[2] the joystick's goal velocity (world, m/s): what the user asks for, not the spring's lag."""
+    heading = character_frame(db, state.playback)[2]
+    return goal(state.command, heading, state.trajectory.facing)[0]
+
+
+def matching_flags(db: MotionDatabase, state: MatchingState) -> jax.Array:
+    """[2] zeros: locomotion has no discrete actions (jump, backflip) yet."""
+    return jnp.zeros(2, jnp.float32)
+
+
+def make_motion_matching(
+    library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfig = MatchingConfig()
+) -> KinematicController:
+    """Motion matching on the random joystick as a `KinematicController` (its state a
+    `MatchingState`; `done` is always False: a search leaves a clip before it ends).
+    `functools.partial(make_motion_matching, ragdoll=ragdoll)` fits `DReConEnv(controller=...)`."""
+    db = build_database(library, ragdoll, config)
+    return KinematicController(
+        reset=lambda key: matching_reset(db, key),
+        step=lambda state: matching_step(db, state),
+        pose=lambda state: matching_pose(db, state),
+        done=lambda state: jnp.bool_(False),
+        desired_velocity=lambda state: matching_desired_velocity(db, state),
+        flags=lambda state: matching_flags(db, state),
+    )

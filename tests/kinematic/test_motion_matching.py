@@ -1,0 +1,189 @@
+"""Motion matching: the feature database, search, the joystick's springs, inertialization, batching."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from physanim_jax.kinematic import make_clip_library, playback_pose, playback_step
+from physanim_jax.kinematic.joystick import Trajectory, command, predict, spring_velocity, trajectory_step
+from physanim_jax.kinematic.motion_matching import (
+    MatchingConfig,
+    build_database,
+    make_motion_matching,
+    matching_pose,
+    matching_reset,
+    matching_step,
+    search,
+)
+from physanim_jax.ragdoll import build_ragdoll
+from physanim_jax.rig import load
+from shared_data import DATA
+
+DT = 1.0 / 30.0
+CLIPS = ("humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0")
+TURN_LEFT, TURN_RIGHT = CLIPS.index("walker_turn_left0"), CLIPS.index("walker_turn_right0")
+
+
+@pytest.fixture(scope="module")
+def setup():
+    rig, motions = load(DATA / "deepmimic/humanoid3d.txt", [DATA / f"deepmimic/motions/{c}.txt" for c in CLIPS])
+    ragdoll = build_ragdoll(rig, motions)
+    library = make_clip_library(ragdoll, motions, DT)
+    return ragdoll, library, build_database(library, ragdoll)
+
+
+def make_rollout(db, steps, envs, scripted=False):
+    """A jitted `run(key[, cmd])` -> per step [steps, envs]: qpos, raw played qpos (no offsets),
+    clip, whether the step left the playing clip's natural order (a transition; loop wraps
+    excluded), the command's direction, frame. `scripted`: every env follows `cmd`, else the random joystick."""
+
+    def one(state, cmd):
+        nxt = matching_step(db, state, cmd)
+        natural = playback_step(db.library, state.playback)
+        jumped = (nxt.playback.clip != natural.clip) | (nxt.playback.frame != natural.frame)
+        raw = playback_pose(db.library, nxt.playback)[0]
+        return nxt, (matching_pose(db, nxt)[0], raw, nxt.playback.clip, jumped, nxt.command.direction, nxt.playback.frame)
+
+    @jax.jit
+    def run(key, cmd=None):
+        states = jax.vmap(lambda k: matching_reset(db, k))(jax.random.split(key, envs))
+        return jax.lax.scan(lambda s, _: jax.vmap(lambda s: one(s, cmd))(s), states, None, steps)[1]
+
+    return lambda key, cmd=None: jax.tree.map(np.asarray, run(key, cmd) if scripted else run(key))
+
+
+def test_database_holds_normalised_features_of_every_frame(setup):
+    ragdoll, library, db = setup
+    n = np.asarray(library.num_frames)
+    assert db.features.shape == (len(CLIPS), n.max(), 27)
+    assert len(db.feet) == 2 and all(ragdoll.topology.part[b] == "foot" for b in db.feet)
+    assert db.horizons == (10, 20, 30) and db.search_every == 3
+    # Every clip loops, so every frame but the repeated last one is a candidate.
+    assert int(db.candidate.sum()) == int((n - 1).sum())
+    valid = np.asarray(db.candidate)
+    f = np.asarray(db.features)[valid]
+    np.testing.assert_allclose(f.mean(0), 0.0, atol=1e-4)
+    weights = dict(foot_position=0.75, foot_velocity=1.0, hip_velocity=1.0, trajectory_position=1.0, trajectory_direction=1.5)
+    for name, a, b in db.groups:
+        np.testing.assert_allclose(f[:, a:b].std(0).mean(), weights[name], rtol=1e-3)
+
+
+def test_query_equal_to_a_frame_returns_that_frame(setup):
+    _, _, db = setup
+    clips, frames = np.nonzero(np.asarray(db.candidate))
+    other = (clips + 1) % len(CLIPS)  # playing another clip: nothing excluded near the target
+    q = db.features[clips, frames]
+    found = jax.jit(jax.vmap(lambda q, c: search(db, q, c, jnp.int32(0), jnp.bool_(False))))(q, other)
+    np.testing.assert_array_equal(found[0], clips)
+    np.testing.assert_array_equal(found[1], frames)
+    assert bool(found[2].all())
+    # Staying on the playing frame wins when it matches as well as anything can.
+    c, f, switched = search(db, db.features[1, 5], jnp.int32(1), jnp.int32(5), jnp.bool_(False))
+    assert (int(c), int(f), bool(switched)) == (1, 5, False)
+    # Frames near the playing one are never candidates: the query of frame 7 from frame 5 jumps elsewhere.
+    c, f, _ = search(db, db.features[1, 7], jnp.int32(1), jnp.int32(5), jnp.bool_(True))
+    assert int(c) != 1 or abs(int(f) - 5) > db.exclude_window
+
+
+def test_desired_trajectory_converges_to_the_command():
+    halflife = MatchingConfig().trajectory_halflife
+    traj = Trajectory(jnp.array([1.0, 0.0]), jnp.zeros(2), jnp.float32(0.0), jnp.float32(0.0))
+    goal_velocity, goal_facing = jnp.array([0.0, 2.0]), jnp.float32(0.5 * np.pi)
+    step = jax.jit(lambda t: trajectory_step(t, goal_velocity, goal_facing, halflife, DT))
+    moved = jnp.zeros(2)
+    for _ in range(30):
+        moved = moved + spring_velocity(traj.velocity, traj.acceleration, goal_velocity, halflife, DT)[0]
+        traj = step(traj)
+    # The closed-form prediction 1 s ahead is what 30 steps of the spring reach.
+    start = Trajectory(jnp.array([1.0, 0.0]), jnp.zeros(2), jnp.float32(0.0), jnp.float32(0.0))
+    ahead, facing = predict(start, goal_velocity, goal_facing, halflife, jnp.array([1.0]))
+    np.testing.assert_allclose(ahead[0], moved, atol=1e-4)
+    np.testing.assert_allclose(facing[0], traj.facing, atol=1e-4)
+    for _ in range(60):
+        traj = step(traj)
+    np.testing.assert_allclose(traj.velocity, goal_velocity, atol=1e-2)
+    np.testing.assert_allclose(traj.facing, goal_facing, atol=1e-2)
+    assert float(jnp.abs(traj.acceleration).max()) < 0.05
+
+
+def test_a_turn_command_plays_the_turning_clip(setup):
+    _, _, db = setup
+    run = make_rollout(db, 150, 4, scripted=True)
+    for direction, clip in ((0.25 * np.pi, TURN_LEFT), (-0.25 * np.pi, TURN_RIGHT)):
+        out = run(jax.random.key(2), command(direction, 1.0, local=True))
+        share = np.mean(out[2][30:] == clip)  # after the first second
+        assert share > 0.6, (CLIPS[clip], share)
+
+
+def test_inertialization_hides_every_jump(setup):
+    ragdoll, library, db = setup
+    adr = np.asarray(ragdoll.qpos_adr)
+    n, q = np.asarray(library.num_frames), np.asarray(library.qpos)
+    hinge_limit = 1.5 * max(np.abs(np.diff(q[c, : n[c]][:, adr], axis=0)).max() for c in range(len(n)))
+    root_limit = 1.5 * max(np.linalg.norm(np.diff(q[c, : n[c], :3], axis=0), axis=-1).max() for c in range(len(n)))
+    qpos, raw, _, jumped, direction, _ = make_rollout(db, 300, 4)(jax.random.key(0))
+    hinge_step = np.abs(np.diff(qpos[:, :, adr], axis=0)).max(-1)
+    root_step = np.linalg.norm(np.diff(qpos[:, :, :3], axis=0), axis=-1)
+    raw_hinge_step = np.abs(np.diff(raw[:, :, adr], axis=0)).max(-1)
+    at = jumped[1:]
+    assert at.sum() >= 10  # the random joystick keeps the search busy...
+    assert all(len(np.unique(direction[:, e])) > 1 for e in range(4))  # ...with new commands in every env
+    assert raw_hinge_step[at].max() > hinge_limit  # without the offsets the transitions jump
+    assert hinge_step[at].max() < hinge_limit and root_step[at].max() < root_limit
+    # Loop wraps are inertialized too, so no step at all jumps.
+    assert hinge_step.max() < hinge_limit and root_step.max() < root_limit
+
+
+def test_1024_envs_step_under_jit(setup):
+    ragdoll, library, _ = setup
+    ctrl = make_motion_matching(library, ragdoll)
+    reset = jax.jit(jax.vmap(ctrl.reset))
+    step = jax.jit(jax.vmap(ctrl.step))
+    observe = jax.jit(jax.vmap(lambda s: (ctrl.pose(s), ctrl.desired_velocity(s), ctrl.flags(s), ctrl.done(s))))
+    states = reset(jax.random.split(jax.random.key(5), 1024))
+    for _ in range(4):
+        states = step(states)
+    assert step._cache_size() == 1  # no recompilation from the second call on
+    (qpos, qvel), velocity, flags, done = observe(states)
+    assert qpos.shape == (1024, ragdoll.model.nq) and qvel.shape == (1024, ragdoll.model.nv)
+    assert velocity.shape == (1024, 2) and flags.shape == (1024, 2) and done.shape == (1024,)
+    assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all()) and not bool(done.any())
+    np.testing.assert_allclose(jnp.linalg.norm(qpos[:, 3:7], axis=-1), 1.0, atol=1e-5)
+    assert len(np.unique(np.asarray(states.playback.clip))) == len(CLIPS)
+
+
+def test_deterministic_under_a_fixed_key(setup):
+    _, _, db = setup
+    run = make_rollout(db, 40, 2)
+    a, b, c = (run(jax.random.key(k)) for k in (3, 3, 4))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_clips_that_do_not_loop_are_left_before_their_end(setup):
+    ragdoll, library, _ = setup
+    once = library.replace(cyclic=jnp.zeros_like(library.cyclic))
+    db = build_database(once, ragdoll)
+    n, margin = np.asarray(once.num_frames), round(db.config.end_margin / DT)
+    np.testing.assert_array_equal(np.asarray(db.candidate).sum(1), n - margin)
+    # The future trajectory is clamped to the clip end: the last frame's future is where it stands.
+    a, b = db.trajectory_start, db.trajectory_start + 2 * len(db.horizons)
+    raw = np.asarray(db.features) * np.asarray(db.scale) + np.asarray(db.mean)
+    np.testing.assert_allclose(raw[np.arange(len(n)), n - 1, a:b], 0.0, atol=1e-5)
+    # Playback never runs past the first frame a search would not jump to: there it must jump.
+    _, _, clip, jumped, _, frame = make_rollout(db, 120, 2)(jax.random.key(6))
+    assert np.all(frame <= n[clip] - margin) and jumped.sum() >= 5
+
+
+def test_a_new_explicit_command_searches_at_once(setup):
+    _, _, db = setup
+    step = jax.jit(lambda s, c: matching_step(db, s, c))
+    walk = command(0.0, 1.0, local=True)
+    state = step(matching_reset(db, jax.random.key(8)), walk)  # the first step searches
+    assert int(state.since_search) == 0
+    state = step(state, walk)
+    assert int(state.since_search) == 1
+    state = step(state, command(0.0, 3.0, local=True))
+    assert int(state.since_search) == 0
