@@ -36,7 +36,6 @@ before the basis change). A leaf without a body shape (or a "null"/"plane" one) 
 from __future__ import annotations
 
 import collections
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -57,6 +56,7 @@ from physanim_jax.rig.skeleton import (
     check_joint_count,
     name_list,
     naming,
+    parse_json,
     read_text,
     resample_times,
     short,
@@ -134,12 +134,7 @@ def shape_tip(shape: str, centre: np.ndarray, theta: np.ndarray, params: np.ndar
 
 def _read_json(path: Any) -> dict:
     text = read_text(path)
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise RigImportError(path, f"invalid JSON: {e.msg}", where=f"line {e.lineno}, column {e.colno}") from None
-    except RecursionError:
-        raise RigImportError(path, "invalid JSON: nested too deeply for a DeepMimic file") from None
+    data = parse_json(path, text)
     if not isinstance(data, dict):
         raise RigImportError(path, f"not a DeepMimic file: the top level is a JSON {type(data).__name__}, not an object")
     return data

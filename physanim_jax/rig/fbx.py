@@ -52,6 +52,7 @@ from physanim_jax.rig.skeleton import (
     naming,
     short,
     topological_order,
+    unique_name,
     world_matrices,
 )
 
@@ -444,6 +445,9 @@ def _axis_vector(name: str) -> np.ndarray:
 
 
 def _bare_names(names: list[str]) -> tuple[str, ...]:
-    """Names without their FBX namespace ("mixamorig:Hips" -> "Hips"), whole where two would be equal."""
+    """Names without their FBX namespace ("mixamorig:Hips" -> "Hips"), whole where two would be
+    equal; an unnamed bone is "bone_<i>", and names still equal get a "_<k>" suffix."""
     bare = [n.rsplit(":", 1)[-1] for n in names]
-    return tuple(b if bare.count(b) == 1 else n for b, n in zip(bare, names))
+    chosen = [b if bare.count(b) == 1 else n for b, n in zip(bare, names)]
+    used: set[str] = set()
+    return tuple(unique_name(c or f"bone_{i}", used) for i, c in enumerate(chosen))

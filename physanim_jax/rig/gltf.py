@@ -53,6 +53,7 @@ from physanim_jax.rig.skeleton import (
     forward_kinematics,
     locals_from_world,
     naming,
+    parse_json,
     short,
     topological_order,
     unique_name,
@@ -150,10 +151,7 @@ def _decode_json_text(data: bytes, path: str, what: str) -> str:
 
 def _parse_json(text: str, path: str) -> dict:
     """The top-level JSON object, a glTF 2.x asset."""
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise RigImportError(path, f"invalid JSON: {e.msg}", where=f"line {e.lineno} column {e.colno}") from None
+    raw = parse_json(path, text)
     if not isinstance(raw, dict):
         raise RigImportError(path, f"not a glTF document: the JSON is a {type(raw).__name__}, not an object")
     version = str((raw.get("asset") or {}).get("version", "")) if isinstance(raw.get("asset"), dict) else ""
@@ -279,7 +277,8 @@ def _view_values(f: _File, view_index: Any, offset: Any, dtype: str, width: int,
             where=where,
         )
     data = np.ndarray((count, width), dtype=dtype, buffer=f.buffers[b], offset=start + offset, strides=(stride, item))
-    return data.astype(np.float64)
+    with np.errstate(invalid="ignore"):  # a signalling NaN; the values are checked where they are used
+        return data.astype(np.float64)
 
 
 def _apply_sparse(f: _File, sparse: dict, values: np.ndarray, dtype: str, width: int, path: str, where: str) -> np.ndarray:

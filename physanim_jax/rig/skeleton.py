@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -501,6 +502,19 @@ def unique_name(name: str, used: set[str]) -> str:
         out, k = f"{name}_{k}", k + 1
     used.add(out)
     return out
+
+
+def parse_json(path: Any, text: str) -> Any:
+    """`text` parsed as JSON; RigImportError naming the file for what `json` refuses (syntax,
+    nesting deeper than Python recurses, integers past Python's 4,300-digit limit)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise RigImportError(path, f"invalid JSON: {e.msg}", where=f"line {e.lineno}, column {e.colno}") from None
+    except RecursionError:
+        raise RigImportError(path, "invalid JSON: nested too deeply") from None
+    except ValueError as e:  # an integer of thousands of digits
+        raise RigImportError(path, f"invalid JSON: {e}") from None
 
 
 def checked_motion(rig: Rig, motion: Motion) -> tuple[np.ndarray, np.ndarray]:

@@ -355,3 +355,6 @@ def test_undecodable_and_deeply_nested_files(tmp_path):
     nested = tmp_path / "walk.txt"
     nested.write_text("[" * 100_000 + "]" * 100_000)
     expect_error(lambda: load_deepmimic(CHAR, [nested]), nested, "invalid JSON: nested too deeply")
+    huge = tmp_path / "huge.txt"
+    huge.write_text('{"Frames": [[' + "9" * 5000 + "]]}")
+    expect_error(lambda: load_deepmimic(CHAR, [huge]), huge, "invalid JSON: Exceeds the limit (4300 digits)")

@@ -227,6 +227,13 @@ MIXAMO_KEYS = [(1, "Lcl Rotation", "X", (0, 45, 90)), (4, "Lcl Rotation", "Y", (
 NAN_KEYS = [(1, "Lcl Rotation", "X", (0, "nan", 90))]
 
 
+def test_unnamed_and_equal_bone_names_become_unique(tmp_path):
+    bones = [Bone("Hips", -1, (0, 100, 0)), Bone("", 0, (0, 10, 0)), Bone("Leg", 0, (10, -10, 0)), Bone("Leg", 0, (-10, -10, 0))]
+    keys = [(1, "Lcl Rotation", "X", (0, 10, 20))] + [(j, "Lcl Rotation", "Y", (0, 10, 20)) for j in (2, 3)]
+    rig, _ = load_fbx(write(tmp_path, "names.fbx", bones, keys))
+    assert rig.joint_names == ("Hips", "bone_1", "Leg", "Leg_1")
+
+
 def test_pre_rotation_namespaces_and_end_bones(tmp_path):
     """The spine turns 90 degrees about Z (pre-rotation) then 0..90 about X (animated), in a Y-up
     centimetre file: the head, 10 cm above the spine, sweeps from -X to -Y (Z-up) at 1.1 m.

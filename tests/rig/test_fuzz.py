@@ -1,9 +1,11 @@
-"""Fuzzed BVH, USD and DeepMimic files: each is rejected with one bounded line naming the file, or
-loads into a ragdoll that MuJoCo loads and steps with finite state.
+"""Fuzzed BVH, USD, DeepMimic, FBX and glTF files: each is rejected with one bounded line naming
+the file, or loads into a ragdoll that MuJoCo loads and steps with finite state.
 
 The cases are `benchmarks/fuzz_importers.py`'s, generated here at collection time from the shared
 data with a fixed seed: per format the fixed pathological files and RANDOM_CASES random mutations.
-The benchmark runs more of them, each in a child process under a timeout and a memory cap.
+The benchmark runs more of them, each in a forked child under a timeout and a memory cap, where
+a crash of native code (ufbx reads FBX) is its own outcome; here every case runs in-process (no
+fork beside JAX's threads): 1,500 fuzzed FBX files crashed nothing in the benchmark.
 """
 
 from __future__ import annotations
@@ -26,23 +28,29 @@ RANDOM_CASES = 50
 CASES = [(fmt, i, case) for fmt in fuzz.FORMATS for i, case in enumerate(fuzz.cases(fmt, RANDOM_CASES, SEED, DATA))]
 
 
-def test_at_least_50_mutations_per_format():
-    # RANDOM_CASES random mutations and 30-odd fixed pathological files each.
+def outcome_of(case, folder: Path) -> tuple[str, str]:
+    """`fuzz.judge`'s (outcome, detail) for the case."""
+    rig, motions = fuzz.write_case(case, folder)
+    return fuzz.judge(rig, motions, case.scale)
+
+
+def test_at_least_80_cases_per_format():
+    # RANDOM_CASES random mutations and 30 to 125 fixed pathological files each.
     for fmt in fuzz.FORMATS:
         assert sum(f == fmt for f, _, _ in CASES) >= 80, fmt
 
 
 @pytest.mark.parametrize("case", [c for _, _, c in CASES], ids=[f"{fmt}-{i:03d}" for fmt, i, _ in CASES])
 def test_fuzzed_file_is_rejected_in_one_line_or_stable(tmp_path, case):
-    rig, motions = fuzz.write_case(case, tmp_path)
-    outcome, detail = fuzz.judge(rig, motions, case.scale)
-    assert outcome != "failure", f"[{case.what}] {detail}"
+    outcome, detail = outcome_of(case, tmp_path)
+    assert outcome in fuzz.PASSING, f"[{case.what}] {outcome}: {detail}"
 
 
-@pytest.mark.parametrize("fmt", fuzz.FORMATS)
-def test_unmutated_base_files_build(tmp_path, fmt):
-    rig, motions = fuzz.write_case(fuzz.base_files(DATA)[fmt], tmp_path)
-    outcome, detail = fuzz.judge(rig, motions)
+@pytest.mark.parametrize(
+    "case", [pytest.param(case, id=f"{fmt}-{case.rig}") for fmt in fuzz.FORMATS for case in fuzz.bases(DATA)[fmt]]
+)
+def test_unmutated_base_files_build(tmp_path, case):
+    outcome, detail = outcome_of(case, tmp_path)
     assert outcome == "accepted", detail
 
 

@@ -443,7 +443,7 @@ def no_skin(doc, blob):
         (
             "broken.gltf",
             lambda p: p.write_text('{"asset": {"version": "2.0"}, "nodes": [}'),
-            r"\(line 1 column 41\): invalid JSON",
+            r"\(line 1, column 41\): invalid JSON",
         ),
         ("noskin.gltf", lambda p: corrupt(p.parent, p.name, no_skin), r"no skin"),
         ("skin.gltf", lambda p: corrupt(p.parent, p.name, missing_joint), r"\(skin 0\): joint node 7 is not one of the 3"),
