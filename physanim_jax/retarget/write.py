@@ -18,9 +18,9 @@ from pathlib import Path
 
 from physanim_jax.io import atomic_write_text
 from physanim_jax.retarget.play import PlayResult
+from physanim_jax.rig.gltf import WRITE_SUFFIXES as GLTF_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")
-GLTF_SUFFIXES = (".glb", ".gltf")
+USD_SUFFIXES = (".usda", ".usdc", ".usd")  # usd.WRITE_SUFFIXES, not imported: pxr loads slowly
 SUFFIXES = (".bvh", *USD_SUFFIXES, *GLTF_SUFFIXES)
 
 

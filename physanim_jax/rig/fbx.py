@@ -39,7 +39,6 @@ from physanim_jax.rig.skeleton import (
     Motion,
     Rig,
     RigImportError,
-    auto_scale,
     change_basis,
     check_fps,
     check_frames,
@@ -47,6 +46,7 @@ from physanim_jax.rig.skeleton import (
     check_joint_count,
     check_scale,
     check_values,
+    file_scale,
     locals_from_world,
     name_list,
     naming,
@@ -229,13 +229,8 @@ def _assemble(path: str, scene: _Scene, scale: float | None) -> tuple[Rig, list[
         source_format="fbx",
         source_info={**scene.info, "node_names": names, "end_site_names": end_names},
     )
-    if scale is None:
-        # The file's unit, unless the skeleton then is no human size (Blender keeps a BVH's
-        # units as metres: its CMU walk says 22 m between the joints), as glTF does.
-        used_scale = unit * auto_scale(rig.rest_pose()[0] * unit)
-    else:
-        used_scale = check_scale(path, scale)
-    rig = dataclasses.replace(rig, source_info={**rig.source_info, "scale": used_scale, "scale_guessed": scale is None and used_scale != unit})
+    used_scale, guessed = file_scale(path, unit, rig.rest_pose()[0], scale)
+    rig = dataclasses.replace(rig, source_info={**rig.source_info, "scale": used_scale, "scale_guessed": guessed})
     fps = scene.info["frames_per_second"]
     motions = [
         Motion(name=stack["name"], fps=fps, translations=t[:, keep], rotations=q[:, keep], source=path)

@@ -40,16 +40,15 @@ from physanim_jax.rig.skeleton import (
     Motion,
     Rig,
     RigImportError,
-    auto_scale,
     change_basis,
     check_fps,
     check_frames,
     check_hierarchy,
     check_import,
     check_joint_count,
-    check_scale,
     check_values,
     checked_motion,
+    file_scale,
     forward_kinematics,
     locals_from_world,
     naming,
@@ -672,10 +671,8 @@ def _load_gltf(path: str, scale: float | None) -> tuple[Rig, list[Motion]]:
     joints = [skel.nodes[j] for j in keep]
     motions = [_read_motion(f, a, channels, scene, joints, parents, path) for a, channels in clips]
 
-    if scale is None:
-        used_scale = auto_scale(np.stack([rest_world[n][0, :3, 3] for n in skel.nodes]))
-    else:
-        used_scale = check_scale(path, scale)
+    rest_positions = np.stack([rest_world[n][0, :3, 3] for n in skel.nodes])
+    used_scale, guessed = file_scale(path, 1.0, rest_positions, scale)
     above = int(parent[joints[0]])
     rig = Rig(
         name=os.path.splitext(os.path.basename(path))[0],
@@ -696,7 +693,7 @@ def _load_gltf(path: str, scale: float | None) -> tuple[Rig, list[Motion]]:
             "up_axis": "Y",
             "meters_per_unit": 1.0,
             "scale": used_scale,
-            "scale_guessed": scale is None and used_scale != 1.0,
+            "scale_guessed": guessed,
             "animation_indices": [a for a, _ in clips],
             "start_times": [min(float(c.times[0]) for c in channels) for _, channels in clips],
         },

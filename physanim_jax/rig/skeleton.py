@@ -461,6 +461,16 @@ def auto_scale(rest_positions: np.ndarray, end_sites_world: np.ndarray | None = 
     return float(candidates[np.argmin(np.abs(np.log(height * candidates / target_height)))])
 
 
+def file_scale(path: Any, unit: float, rest_positions: np.ndarray, scale: float | None) -> tuple[float, bool]:
+    """(metres per file unit, guessed) for a format that states its unit: `scale` if given, else
+    `unit`, unless the skeleton (rest positions in file units) then has no human size, where
+    `auto_scale` picks the unit (Blender keeps a BVH's units as metres: a 22 m CMU walk)."""
+    if scale is not None:
+        return check_scale(path, scale), False
+    used = unit * auto_scale(np.asarray(rest_positions) * unit)
+    return used, used != unit
+
+
 # --- shared by the importers and writers ---------------------------------------------------
 
 
