@@ -10,7 +10,9 @@ Training is `physanim_jax.train.loop.train` (the same loop as `physanim train`) 
 same starts pushed with --push newtons). It prints one row per evaluation: training minutes
 (wall clock, evaluations excluded), env steps, survival, position error, push survival; then the
 final policy's per-clip table beside the zero-action policy's. The rows are also written to
-RUN/time_to_track.json. Overrides take the config's dotted names, e.g. `ppo.num_envs=128`.
+RUN/time_to_track.json. Overrides take the config's dotted names, e.g. `ppo.num_envs=128`; with
+`env.kinematic=motion_matching` (or state_machine) the episodes follow the controller's random
+input, and the rows add the simulated character's velocity and heading error against it.
 """
 
 from __future__ import annotations
@@ -58,9 +60,12 @@ def summary_row(minutes: float, steps: int, clips: dict) -> dict:
 
 def print_row(row: dict) -> None:
     push = row.get("eval/push_survival")
+    command = ""
+    if "eval/velocity_error_m_s" in row:  # a controller with inputs: how well the command is followed
+        command = f" {row['eval/velocity_error_m_s']:>11.2f} {row['eval/heading_error_deg']:>11.0f}"
     print(
         f"{row['minutes']:>8.1f} {row['env_steps']:>12,} {100 * row['eval/survival']:>8.0f}% {row['eval/seconds_survived']:>9.1f}"
-        f" {row['eval/position_error_cm']:>10.1f} {'-' if push is None else f'{100 * push:.0f}%':>8}",
+        f" {row['eval/position_error_cm']:>10.1f} {'-' if push is None else f'{100 * push:.0f}%':>8}{command}",
         flush=True,
     )
 
@@ -85,7 +90,8 @@ def main() -> None:
     act = policy_actor(make_networks(env.observation_size, env.action_size, config.ppo))
     zero = evaluate(zero_actor(env.action_size), None)
     print(f"{rig.name}: {len(motions)} clip(s), {env.ragdoll.num_dof} DoF, {env.observation_size} observations; budget {args.minutes:g} min")
-    print(f"{'minutes':>8} {'env steps':>12} {'survival':>9} {'s alive':>9} {'pos err cm':>10} {'pushed':>8}")
+    command = f" {'vel err m/s':>11} {'heading deg':>11}" if env.controller.inputs else ""
+    print(f"{'minutes':>8} {'env steps':>12} {'survival':>9} {'s alive':>9} {'pos err cm':>10} {'pushed':>8}{command}")
     rows = [summary_row(0.0, 0, zero) | {"policy": "zero"}]
     print_row(rows[0])
 

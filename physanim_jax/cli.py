@@ -73,7 +73,7 @@ def _played(args: argparse.Namespace):
 
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else None
-    return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration)
+    return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration, joystick=args.joystick)
 
 
 def _play(args: argparse.Namespace) -> int:
@@ -120,7 +120,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
     env = DReConEnv(policy.ragdoll, motions, policy.config.env)
-    evaluate = make_tracking_evaluator(env, config)
+    joystick = None
+    if args.joystick:
+        from physanim_jax.kinematic.joystick import load_joystick
+
+        joystick = load_joystick(args.joystick, env.controller.inputs)
+    evaluate = make_tracking_evaluator(env, config, joystick=joystick)
     # A diverged episode counts as a fall; MuJoCo's warning about it goes beside the figures.
     with EngineLog(Path(args.out).resolve().parent) as engine:
         if args.policy == "zero":
@@ -147,8 +152,18 @@ def _playback_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--clip", type=int, default=0, help="which clip (index, default 0)")
     p.add_argument("--frame", type=int, default=0, help="start at this control frame of the clip (default 0)")
-    p.add_argument("--duration", type=float, help="seconds to simulate (default: to the clip's end)")
+    p.add_argument("--duration", type=float, help="seconds to simulate (default: to the joystick script's or the clip's end)")
+    _joystick_arg(p)
     p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+
+
+def _joystick_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--joystick",
+        metavar="FILE",
+        help="the kinematic controller's input over time: JSON rows {\"time\": s, <input>: value} or CSV time,<input>,..."
+        " (default: its random input)",
+    )
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -223,7 +238,8 @@ def make_parser() -> argparse.ArgumentParser:
     ev.add_argument("--horizon", type=float, default=10.0, metavar="SECONDS", help="episode length; a clip ending sooner is a success (default 10)")
     ev.add_argument("--push", type=float, default=0.0, metavar="NEWTONS", help="also play each start with horizontal torso pushes of this force, 0.2 s every 2 s")
     ev.add_argument("--policy", choices=("trained", "zero"), default="trained", help="the checkpoint's deterministic policy, or zero actions (the baseline)")
-    ev.add_argument("--seed", type=int, default=0, help="seeds the push directions")
+    ev.add_argument("--seed", type=int, default=0, help="seeds the push directions and the controller's random input")
+    _joystick_arg(ev)
     ev.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     ev.add_argument("--out", default="evaluation.json", metavar="JSON", help="write the figures here (default evaluation.json)")
     ev.set_defaults(func=_evaluate)

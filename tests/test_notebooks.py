@@ -1,19 +1,35 @@
-"""The training notebook runs top to bottom (its code cells in order, in one namespace)."""
+"""The notebooks run top to bottom (their code cells in order, in one namespace)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "train_export_play.ipynb"
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
-def test_train_export_play_notebook_runs(capsys):
-    cells = json.loads(NOTEBOOK.read_text())["cells"]
+def run_notebook(name: str) -> dict:
+    """Execute a notebook's code cells in order; its namespace afterwards."""
+    cells = json.loads((NOTEBOOKS / name).read_text())["cells"]
     namespace: dict = {}
     for cell in cells:
         if cell["cell_type"] == "code":
-            exec(compile("".join(cell["source"]), f"{NOTEBOOK.name}", "exec"), namespace)
+            exec(compile("".join(cell["source"]), name, "exec"), namespace)
+    return namespace
+
+
+def test_motion_matching_notebook_steers_the_reference(capsys):
+    namespace = run_notebook("motion_matching.ipynb")
+    assert "heading error" in capsys.readouterr().out
+    # The scripted path turns left at 4 s: the turning clip is played, and the reference's
+    # direction of travel follows the command within 45 degrees on average (turns take time).
+    assert namespace["played"]["walker_turn_left0"] > 0.1
+    assert namespace["errors"]["heading_error_deg"]["reference"] < 45.0
+    assert namespace["figure"].stat().st_size > 10_000
+
+
+def test_train_export_play_notebook_runs(capsys):
+    namespace = run_notebook("train_export_play.ipynb")
     out = capsys.readouterr().out
     assert "max |onnx - jax| =" in out
     assert float(out.split("max |onnx - jax| =")[1].split()[0]) < 1e-5

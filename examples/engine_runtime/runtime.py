@@ -90,8 +90,11 @@ class Runtime:
         the trainer does (physics.trainer_state_precision), to follow its trajectories longest."""
         path = Path(sidecar)
         self.side = side = json.loads(path.read_text(encoding="utf-8"))
-        if side.get("format") != "physanim-jax policy" or side.get("version") != 3:
-            raise ValueError(f"{path}: not a version 3 physanim-jax sidecar")
+        if side.get("format") != "physanim-jax policy" or side.get("version") != 4:
+            raise ValueError(f"{path}: not a version 4 physanim-jax sidecar")
+        controller = side["reference"]["controller"]["name"]
+        if controller != "playback":  # reference.controller: this runtime plays the clips only
+            raise ValueError(f"{path}: the policy was trained on the {controller} controller; this runtime plays clips (playback) only")
         onnx_path = path.with_name(side["model"])
         data = onnx_path.read_bytes()
         if hashlib.sha256(data).hexdigest() != side["model_sha256"]:  # model_sha256

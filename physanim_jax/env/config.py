@@ -47,6 +47,13 @@ class EnvConfig:
     "mjx"."""
     physics_threads: int = 0
     """Worker threads of the "mujoco" backend; 0 uses every core."""
+    kinematic: str = "playback"
+    """The reference character's controller (`kinematic.controllers.CONTROLLERS`): "playback"
+    (the clips as they are), "state_machine" (`state_machine`'s states under a random command)
+    or "motion_matching" (a feature database of the clips on a random joystick, as DReCon)."""
+    state_machine: str = ""
+    """The state machine's YAML file (kinematic="state_machine"); empty: the bundled DeepMimic
+    locomotion machine (`assets/state_machines/deepmimic_locomotion.yaml`)."""
     ground_reference: bool = True
     """Move each clip's root up or down so its stance soles touch the floor
     (`kinematic.clips.ground_offset`); off: the clip's heights as imported."""
@@ -88,6 +95,7 @@ class EnvConfig:
         from physanim_jax.env.observations import OBSERVATIONS
         from physanim_jax.env.rewards import REWARDS
         from physanim_jax.env.termination import TERMINATIONS
+        from physanim_jax.kinematic.controllers import CONTROLLERS
 
         for name, choices in (
             ("physics", PHYSICS_BACKENDS),
@@ -95,6 +103,7 @@ class EnvConfig:
             ("termination", TERMINATIONS),
             ("observation", OBSERVATIONS),
             ("motor", MOTORS),
+            ("kinematic", CONTROLLERS),
         ):
             if getattr(self, name) not in choices:
                 raise ValueError(f"env.{name} must be one of {list(choices)}, got {getattr(self, name)!r}")

@@ -28,7 +28,8 @@ from physanim_jax.env.observations import OBSERVATIONS
 from physanim_jax.env.physics import make_physics
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
-from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library, make_clip_playback
+from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library
+from physanim_jax.kinematic.controllers import make_controller
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
@@ -40,7 +41,7 @@ class EnvState(State):
     action y [N_act]; step: control steps since the reset."""
 
     physics: Any
-    reference: PlaybackState
+    reference: Any
     action: jax.Array
     step: jax.Array
 
@@ -59,8 +60,9 @@ class DReConEnv:
         ragdoll: Ragdoll,
         motions: Sequence[Motion],
         config: EnvConfig = EnvConfig(),
-        controller: Callable[[ClipLibrary], KinematicController] = make_clip_playback,
+        controller: Callable[[ClipLibrary], KinematicController] | None = None,
     ):
+        """`controller(library)` overrides the kinematic controller `config.kinematic` names."""
         self.ragdoll = ragdoll
         self.config = config
         self.model = ragdoll.model
@@ -70,7 +72,10 @@ class DReConEnv:
         """Seconds per control (policy) step."""
         self.library = make_clip_library(ragdoll, motions, self.control_dt, ground=config.ground_reference)
         self.clip_names = tuple(m.name for m in motions)
-        self.controller = controller(self.library)
+        if controller is None:
+            self.controller = make_controller(config.kinematic, self.library, ragdoll, self.clip_names, config.state_machine)
+        else:
+            self.controller = controller(self.library)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
         self.reference = make_reference_table(self.model, self.tables, self.library)
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
@@ -95,7 +100,16 @@ class DReConEnv:
     def observation_size(self) -> int:
         return int(jax.eval_shape(self.reset, jax.random.key(0)).obs.shape[-1])
 
-    def _observe_state(self, sim: Features, ref: Features, controller: PlaybackState, action: jax.Array) -> jax.Array:
+    def reference_features(self, controller: Any, pose: tuple[jax.Array, jax.Array] | None = None) -> Features:
+        """The reference ragdoll's `Features` at a controller state: a table lookup when the
+        controller plays clip frames as they are, else the kinematics of its pose (`pose`, the
+        controller's (qpos, qvel) when already computed) through the physics backend."""
+        if self.controller.clip_frame is not None:
+            return reference_features(self.reference, self.controller.clip_frame(controller))
+        qpos, qvel = self.controller.pose(controller) if pose is None else pose
+        return features(self.tables, self.physics.kinematics(self.physics.init(qpos, qvel)))
+
+    def _observe_state(self, sim: Features, ref: Features, controller: Any, action: jax.Array) -> jax.Array:
         c = self.controller
         return self._observe(self.tables, sim, ref, c.desired_velocity(controller), c.flags(controller), action)
 
@@ -107,13 +121,18 @@ class DReConEnv:
     def reset(self, key: jax.Array) -> EnvState:
         """A fresh episode: a random clip and frame, the simulated ragdoll set to the reference."""
         key, sub = jax.random.split(key)
-        return self.reset_from(self.controller.reset(sub), key)
+        return self._begin(self.controller.reset(sub), key)
 
-    def reset_from(self, controller: PlaybackState, key: jax.Array) -> EnvState:
-        """An episode starting from the given kinematic controller state (e.g. one clip's first
-        frame, for playback), the simulated ragdoll set to its pose; `key` seeds auto-reset."""
+    def reset_from(self, start: PlaybackState, key: jax.Array) -> EnvState:
+        """An episode starting at a clip frame (`start`: clip, frame, root offset; evaluation and
+        play), the simulated ragdoll set to the controller's pose there; `key` seeds the
+        controller's own randomness and auto-reset."""
+        key, sub = jax.random.split(key)
+        return self._begin(self.controller.start(start, sub), key)
+
+    def _begin(self, controller: Any, key: jax.Array) -> EnvState:
         qpos, qvel = self.controller.pose(controller)
-        ref = reference_features(self.reference, controller)
+        ref = self.reference_features(controller, (qpos, qvel))
         action = self._motor.initial_action(qpos[self.qpos_adr], self.lower, self.upper)
         zero = jnp.zeros((), jnp.float32)
         # The metrics' names are what the reward and termination functions return, read from
@@ -133,7 +152,7 @@ class DReConEnv:
             metrics=metrics,
         )
 
-    def _score(self, sim: Features, ref: Features, controller: PlaybackState, step: jax.Array, finite: jax.Array):
+    def _score(self, sim: Features, ref: Features, controller: Any, step: jax.Array, finite: jax.Array):
         """(reward, metrics, failed, cut): the reward function's value and the termination
         function's flags, and every term and flag as float32 metrics (`reward/<term>`,
         `termination/<flag>`, `truncation/<flag>`)."""
@@ -147,13 +166,14 @@ class DReConEnv:
         metrics |= {f"truncation/{k}": v.astype(jnp.float32) for k, v in truncated.items()}
         return reward, metrics, any_flag(terminated), any_flag(truncated)
 
-    def step(self, state: EnvState, action: jax.Array, push: jax.Array | None = None) -> EnvState:
+    def step(self, state: EnvState, action: jax.Array, push: jax.Array | None = None, inputs: jax.Array | None = None) -> EnvState:
         """One control step: the reference moves on, the motors track it, physics runs, then score.
 
         push: an optional horizontal force [3] (N, world frame) on the torso's centre of mass
-        for this step (perturbation tests)."""
+        for this step (perturbation tests). inputs: the controller's input vector [I] for this
+        step (a joystick, `controller.inputs` names them); None: its own random input."""
         cfg = self.config
-        controller = self.controller.step(state.reference)
+        controller = self.controller.step(state.reference, inputs)
         ref_qpos, ref_qvel = self.controller.pose(controller)
         y = motors.smooth(state.action, action, cfg.action_smoothing)
         ctrl = self._motor.targets(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
@@ -168,7 +188,7 @@ class DReConEnv:
         finite = ~self.physics.diverged(physics)
         # A blown-up simulation is scored as zeros and ends; it never leaks NaN into the batch.
         sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
-        ref = reference_features(self.reference, controller)
+        ref = self.reference_features(controller, (ref_qpos, ref_qvel))
         step = state.step + 1
         reward, metrics, failed, cut = self._score(sim, ref, controller, step, finite)
         return EnvState(

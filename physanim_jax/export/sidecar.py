@@ -18,11 +18,12 @@ from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.motors import MOTORS
 from physanim_jax.export.onnx_policy import GRAPH_IO
 from physanim_jax.kinematic.clips import ClipLibrary, make_clip_library
+from physanim_jax.kinematic.controllers import CONTROLLERS, state_machine_path
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
 from physanim_jax.train.config import PPOConfig
 
-SIDECAR_VERSION = 3
+SIDECAR_VERSION = 4
 """2: the model's SHA-256 and a JSON Schema; the MJCF's timestep is the trained one.
 3: what an engine needs to run the policy closed loop (examples/engine_runtime/runtime.py does):
 the reference motion (`reference`: every clip at the control rate as reference ragdoll qpos and
@@ -30,7 +31,9 @@ qvel, grounded, and the playback rules), the initial smoothed action (`action.in
 and whether the servo has velocity feedforward (`action.velocity_feedforward`),
 the per-step order (`step_order`), a definition of every observation term and of the character
 quantities they read (`observation.definitions`, `observation.quantities`), and the physics
-settings the engine must copy (`physics`)."""
+settings the engine must copy (`physics`).
+4: the kinematic controller (`reference.controller`: its name, the inputs an engine must
+supply, what the desired velocity and flags mean)."""
 ENGINE_AXES = {
     # Each swaps or flips one axis: a reflection, so the quaternion's vector part is reflected
     # and negated (rotation angles change sign between right- and left-handed frames).
@@ -109,11 +112,9 @@ QUANTITIES = {
     "root_rotation": "R_root, the root body's world rotation (MuJoCo xmat)",
     "hinge_angles": "qpos at each action's joint (action.layout order)",
     "hinge_velocities": "qvel at each action's joint",
-    "desired_velocity": "the reference root's world (x, y) velocity: reference qvel[0:2] with the playback offset's"
-    " rotation applied",
-    "controller_flags": "[0, 0] for clip playback",
 }
-"""The sidecar's observation.quantities: what the observation terms read, defined (`features.features`)."""
+"""The sidecar's observation.quantities: what the observation terms read, defined (`features.features`);
+the controller's desired_velocity and controller_flags come from `kinematic.controllers.CONTROLLERS`."""
 
 DEFINITIONS = {
     "kinematic_com_velocity": "reference com_velocity in the reference character frame",
@@ -208,6 +209,7 @@ def make_sidecar(
     # The env's own clip library (the same call `DReConEnv` makes), so the sidecar's frames are
     # the ones the policy tracked.
     library = make_clip_library(ragdoll, character.motions, control_dt, ground=env.ground_reference)
+    controller = CONTROLLERS[env.kinematic]
     topo = ragdoll.topology
     names = ragdoll.body_names
     graph = GRAPH_IO[flavour]
@@ -265,7 +267,7 @@ def make_sidecar(
             if ppo.normalize_observations
             else "none",
             "character_frame": "origin at the character's centre of mass, axes rotated by its heading (yaw) only",
-            "quantities": dict(QUANTITIES),
+            "quantities": QUANTITIES | {"desired_velocity": controller.desired_velocity, "controller_flags": controller.flags},
             "definitions": {k: DEFINITIONS[k] for k in _term_names(character.observation_layout)},
         },
         "action": {
@@ -294,6 +296,14 @@ def make_sidecar(
             " float32 values as decimals: cast to float32 for the exact values",
             "clips": reference_clips(library, [m.name for m in character.motions]),
             "playback": dict(PLAYBACK),
+            "controller": {
+                "name": controller.name,
+                "summary": controller.summary,
+                "state_machine": state_machine_path(env.state_machine) if controller.name == "state_machine" else None,
+                "inputs": controller.inputs(env.state_machine),
+                "desired_velocity": controller.desired_velocity,
+                "flags": controller.flags,
+            },
         },
         "rig": {
             "name": character.rig.name,

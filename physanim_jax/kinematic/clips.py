@@ -13,7 +13,7 @@ then continues at frame 0 with its root moved by the clip's per-cycle displaceme
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -180,33 +180,44 @@ def playback_pose(library: ClipLibrary, state: PlaybackState) -> tuple[jax.Array
 
 
 class KinematicController(NamedTuple):
-    """The reference character's controller as pure JAX functions over its own state.
+    """The reference character's controller as pure JAX functions over its own state `S`.
 
     Every controller (clip playback, a state machine, motion matching) plays frames of a
-    `ClipLibrary`, so its state is a `PlaybackState` (clip, frame, root offset); it says what
-    the character should do through a desired horizontal velocity and two flags (e.g. jump,
-    backflip), which the policy observes.
-      reset(key) -> state; step(state) -> state (one control step); pose(state) -> (qpos, qvel);
-      done(state) -> bool (the clip ended); desired_velocity(state) -> [2] world;
-      flags(state) -> [2].
+    `ClipLibrary`; it says what the character should do through a desired horizontal velocity
+    and two flags (e.g. jump, backflip), which the policy observes.
+      reset(key) -> S: a random start (training); start(playback, key) -> S: a start at a clip
+      frame (`PlaybackState`; evaluation and play), `key` seeding any randomness of its own;
+      step(S, inputs=None) -> S: one control step under `inputs` [I] (a joystick, one value per
+      name of `inputs`), or its own random input when None (training);
+      pose(S) -> (qpos, qvel); done(S) -> bool (the clip ended); desired_velocity(S) -> [2]
+      world; flags(S) -> [2].
+    inputs: the names of the input vector (host side; empty: the controller takes none).
+    clip_frame: S -> PlaybackState when the pose is exactly that clip frame (clip playback), so
+      the reference ragdoll's features are a table lookup; None (blends, inertialization): the
+      env runs the reference pose's kinematics each step.
     """
 
-    reset: Callable[[jax.Array], PlaybackState]
-    step: Callable[[PlaybackState], PlaybackState]
-    pose: Callable[[PlaybackState], tuple[jax.Array, jax.Array]]
-    done: Callable[[PlaybackState], jax.Array]
-    desired_velocity: Callable[[PlaybackState], jax.Array]
-    flags: Callable[[PlaybackState], jax.Array]
+    reset: Callable[[jax.Array], Any]
+    start: Callable[[PlaybackState, jax.Array], Any]
+    step: Callable[..., Any]
+    pose: Callable[[Any], tuple[jax.Array, jax.Array]]
+    done: Callable[[Any], jax.Array]
+    desired_velocity: Callable[[Any], jax.Array]
+    flags: Callable[[Any], jax.Array]
+    inputs: tuple[str, ...] = ()
+    clip_frame: Callable[[Any], PlaybackState] | None = None
 
 
 def make_clip_playback(library: ClipLibrary) -> KinematicController:
-    """Clip playback as a `KinematicController`: its desired velocity is the clip's own root
-    velocity, its flags are zero."""
+    """Clip playback as a `KinematicController` (its state a `PlaybackState`; no inputs): its
+    desired velocity is the clip's own root velocity, its flags are zero."""
     return KinematicController(
         reset=lambda key: playback_reset(library, key),
-        step=lambda state: playback_step(library, state),
+        start=lambda playback, key: playback,
+        step=lambda state, inputs=None: playback_step(library, state),
         pose=lambda state: playback_pose(library, state),
         done=lambda state: playback_done(library, state),
         desired_velocity=lambda state: playback_pose(library, state)[1][:2],
         flags=lambda state: jnp.zeros(2, jnp.float32),
+        clip_frame=lambda state: state,
     )

@@ -5,7 +5,8 @@ facing; a `Trajectory` (the "simulation object" of Holden's motion matching: vel
 acceleration state, facing with an angular velocity) follows the goal through critically damped
 springs, and `predict` evaluates those springs in closed form at future times, which is the
 trajectory part of a motion-matching query. `decay` is the same spring with a zero goal, used
-to fade inertialization offsets. `random_command` is the random joystick DReCon trains with.
+to fade inertialization offsets. `random_command` is the random joystick DReCon trains with;
+`load_joystick` reads the scripted one play and evaluation use.
 
 Springs use Holden's damping y = 2 ln 2 / halflife; every update is the exact solution for a
 constant goal, so k steps of dt equal one step of k dt.
@@ -13,10 +14,16 @@ constant goal, so k steps of dt equal one step of k dt.
 
 from __future__ import annotations
 
+import csv
+import io
+import json
+import os
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 LN2 = 0.6931471805599453
 
@@ -114,3 +121,86 @@ def random_command(key: jax.Array, speed_range: tuple[float, float]) -> Command:
     direction = jax.random.uniform(key_dir, (), jnp.float32, -jnp.pi, jnp.pi)
     speed = jax.random.uniform(key_speed, (), jnp.float32, speed_range[0], speed_range[1])
     return Command(direction, speed, jnp.bool_(False))
+
+
+# ---------------------------------------------------------------------------------------------
+# Scripted input (play and evaluation), host side
+
+
+class JoystickError(ValueError):
+    """A joystick script that cannot be read; the message is one line naming the file."""
+
+
+class JoystickScript(NamedTuple):
+    """A scripted input: at `times` [N] (s, ascending from 0) the input vector becomes `values`
+    [N, I] (in `names` order) and holds until the next row; the script ends at `times[-1]`."""
+
+    names: tuple[str, ...]
+    times: np.ndarray
+    values: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+    def inputs(self, steps: int, dt: float) -> np.ndarray:
+        """[steps, I] float32: the input in force during each control step (step k starts at k dt)."""
+        row = np.searchsorted(self.times, np.arange(steps) * dt + 1e-9, side="right") - 1
+        return self.values[np.maximum(row, 0)].astype(np.float32)
+
+
+def _script_rows(path: str) -> list[dict]:
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    if path.lower().endswith(".json"):
+        data = json.loads(text)
+        rows = data.get("inputs") if isinstance(data, dict) else data
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise ValueError('expected a list of {"time": seconds, <input>: value} rows (or {"inputs": [...]})')
+        return rows
+    lines = [line for line in csv.reader(io.StringIO(text)) if line and not line[0].lstrip().startswith("#")]
+    if not lines:
+        raise ValueError("no header row (time,<input>,...)")
+    header = [h.strip() for h in lines[0]]
+    rows = []
+    for n, line in enumerate(lines[1:], start=2):
+        if len(line) != len(header):
+            raise ValueError(f"row {n} has {len(line)} fields, the header {len(header)}")
+        rows.append({h: v.strip() for h, v in zip(header, line) if v.strip() != ""})
+    return rows
+
+
+def load_joystick(path: str | os.PathLike, names: Sequence[str]) -> JoystickScript:
+    """Read a joystick script for a controller whose inputs are `names`: JSON (a list of
+    {"time": seconds, <input>: value} rows) or CSV (a header "time,<input>,..." then rows).
+    A row sets the inputs it names; the others keep their value (0 before any row sets them).
+    Errors: `JoystickError`, one line naming the file."""
+    source = os.fspath(path)
+    names = tuple(names)
+    if not names:
+        raise JoystickError(f"{source}: this run's kinematic controller takes no joystick input (env.kinematic=playback)")
+    try:
+        rows = _script_rows(source)
+        if not rows:
+            raise ValueError("no rows")
+        times, values, current = [], [], np.zeros(len(names))
+        for n, row in enumerate(rows, start=1):
+            unknown = sorted(set(row) - {"time", *names})
+            if unknown:
+                raise ValueError(f"row {n}: unknown inputs {unknown} (this controller's: {', '.join(names)})")
+            if "time" not in row:
+                raise ValueError(f"row {n} has no time")
+            t = float(row["time"])
+            current = current.copy()
+            for i, name in enumerate(names):
+                if name in row:
+                    current[i] = float(row[name])
+            if not (np.isfinite(t) and np.isfinite(current).all()):
+                raise ValueError(f"row {n}: time and values must be finite numbers")
+            if t < 0 or (times and t < times[-1]):
+                raise ValueError(f"row {n}: times must start at 0 or later and never decrease, got {t:g}")
+            times.append(t)
+            values.append(current)
+    except (OSError, ValueError, TypeError, json.JSONDecodeError) as e:
+        raise JoystickError(f"{source}: {' '.join(str(e).split())}") from None
+    return JoystickScript(names, np.asarray(times), np.stack(values))

@@ -45,7 +45,7 @@ from physanim_jax.kinematic.clips import (
     playback_step,
     yaw_of,
 )
-from physanim_jax.kinematic.joystick import Command, Trajectory, decay, goal, predict, random_command, trajectory_step
+from physanim_jax.kinematic.joystick import Command, Trajectory, command, decay, goal, predict, random_command, trajectory_step
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.rig import quat
 
@@ -522,18 +522,31 @@ def matching_flags(db: MotionDatabase, state: MatchingState) -> jax.Array:
     return jnp.zeros(2, jnp.float32)
 
 
+INPUTS = ("direction", "speed")
+"""The joystick input vector of motion matching: direction (rad, world, counter-clockwise from
++x) and speed (m/s)."""
+
+
 def make_motion_matching(
     library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfig = MatchingConfig()
 ) -> KinematicController:
-    """Motion matching on the random joystick as a `KinematicController` (its state a
-    `MatchingState`; `done` is always False: a search leaves a clip before it ends).
+    """Motion matching as a `KinematicController` (its state a `MatchingState`; `done` is always
+    False: a search leaves a clip before it ends). `step(state)` follows the random joystick,
+    `step(state, inputs)` the joystick `inputs` = [direction, speed] (`INPUTS`).
     `functools.partial(make_motion_matching, ragdoll=ragdoll)` fits `DReConEnv(controller=...)`."""
     db = build_database(library, ragdoll, config)
+
+    def step(state, inputs=None):
+        cmd = None if inputs is None else command(inputs[0], inputs[1])
+        return matching_step(db, state, cmd)
+
     return KinematicController(
         reset=lambda key: matching_reset(db, key),
-        step=lambda state: matching_step(db, state),
+        start=lambda playback, key: matching_start(db, playback, key),
+        step=step,
         pose=lambda state: matching_pose(db, state),
         done=lambda state: jnp.bool_(False),
         desired_velocity=lambda state: matching_desired_velocity(db, state),
         flags=lambda state: matching_flags(db, state),
+        inputs=INPUTS,
     )

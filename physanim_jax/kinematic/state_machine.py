@@ -754,14 +754,32 @@ def state_machine_done(library: ClipLibrary, machine: StateMachine, state: State
     return ~machine.loop[state.leaf] & end & (state.weight >= 1.0)
 
 
+def state_machine_start(library: ClipLibrary, machine: StateMachine, playback: PlaybackState, key: jax.Array) -> StateMachineState:
+    """A reference character at a clip frame: the first leaf playing `playback.clip` from its
+    frame (the root entry's first frame when no leaf plays that clip), a random command."""
+    plays = machine.clip == playback.clip
+    leaf = jnp.where(plays.any(), jnp.argmax(plays), machine.entry)
+    frame = jnp.where(plays.any(), playback.frame, 0)
+    return state_machine_enter(library, machine, leaf, frame, key)
+
+
 def make_state_machine(library: ClipLibrary, machine: StateMachine) -> KinematicController:
-    """The state machine as a `KinematicController` (its state a `StateMachineState`): `step`
-    follows the random command generator; scripted play calls `state_machine_step` directly."""
+    """The state machine as a `KinematicController` (its state a `StateMachineState`, its inputs
+    the machine's input vector): `step(state)` follows the random command generator,
+    `step(state, inputs)` the given inputs."""
+
+    def step(state, inputs=None):
+        if inputs is None:
+            return state_machine_step_random(library, machine, state)
+        return state_machine_step(library, machine, state, jnp.asarray(inputs, jnp.float32))
+
     return KinematicController(
         reset=lambda key: state_machine_reset(library, machine, key),
-        step=lambda state: state_machine_step_random(library, machine, state),
+        start=lambda playback, key: state_machine_start(library, machine, playback, key),
+        step=step,
         pose=lambda state: state_machine_pose(library, state),
         done=lambda state: state_machine_done(library, machine, state),
         desired_velocity=lambda state: desired_velocity(library, machine, state),
         flags=lambda state: flags(machine, state),
+        inputs=machine.input_names,
     )

@@ -20,6 +20,7 @@ import numpy as np
 from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.checkpoints.policy import LoadedPolicy
 from physanim_jax.kinematic.clips import PlaybackState
+from physanim_jax.kinematic.joystick import JoystickScript, load_joystick
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_motion
 from physanim_jax.rig.loaders import check_same_rig, load
@@ -65,10 +66,14 @@ def play(
     clip: int = 0,
     start_frame: int = 0,
     duration: float | None = None,
+    joystick: JoystickScript | str | os.PathLike | None = None,
 ) -> PlayResult:
     """Run the deterministic policy from `clip`'s frame `start_frame` (of `motions`, default the
-    checkpoint's own clips) for `duration` seconds (default: to the clip's end). No auto-reset:
-    after a failure the simulation simply continues (the fall is part of the result)."""
+    checkpoint's own clips) for `duration` seconds (default: to the joystick script's end, or
+    the clip's end). `joystick`: the kinematic controller's input over time (a `JoystickScript`
+    or its file, `load_joystick`);
+    None: its own random input, seeded by `start_frame`'s fixed key. No auto-reset: after a
+    failure the simulation simply continues (the fall is part of the result)."""
     config = policy.config
     ragdoll = policy.ragdoll
     motions = list(motions) if motions else policy.motions
@@ -79,9 +84,16 @@ def play(
     if not 0 <= start_frame < frames:
         raise ValueError(f"start frame {start_frame} is outside clip {clip}'s {frames} control frames")
     dt = env.control_dt
+    if joystick is not None and not isinstance(joystick, JoystickScript):
+        joystick = load_joystick(joystick, env.controller.inputs)
+    if duration is None and joystick is not None:
+        duration = joystick.duration
     steps = frames - 1 - start_frame if duration is None else int(round(duration / dt))
     if steps < 1:
         raise ValueError(f"nothing to play: {steps} control steps")
+    if joystick is not None and joystick.names != env.controller.inputs:
+        raise ValueError(f"the joystick script's inputs {list(joystick.names)} are not the controller's {list(env.controller.inputs)}")
+    inputs = None if joystick is None else jnp.asarray(joystick.inputs(steps, dt))
     act = make_policy(policy.networks, policy.params, policy.normalizer, deterministic=True)
     start = PlaybackState(clip=jnp.int32(clip), frame=jnp.int32(start_frame), offset=jnp.zeros(3, jnp.float32))
 
@@ -89,14 +101,14 @@ def play(
     def rollout(key):
         state = env.reset_from(start, key)
 
-        def one_step(state, _):
-            nxt = env.step(state, act(state.obs, None))
+        def one_step(state, command):
+            nxt = env.step(state, act(state.obs, None), inputs=command)
             failed = nxt.terminated
             ref_qpos, _ = env.controller.pose(nxt.reference)
             return nxt, (env.physics.qpos(nxt.physics), ref_qpos, failed)
 
         first = (env.physics.qpos(state.physics), env.controller.pose(state.reference)[0], jnp.zeros((), jnp.float32))
-        _, (sim, ref, failed) = jax.lax.scan(one_step, state, None, length=steps)
+        _, (sim, ref, failed) = jax.lax.scan(one_step, state, inputs, length=steps)
         stack = lambda a, b: jnp.concatenate([a[None], b])  # noqa: E731
         return stack(first[0], sim), stack(first[1], ref), stack(first[2], failed)
 

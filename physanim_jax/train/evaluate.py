@@ -19,9 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from physanim_jax.env.features import features, reference_features
+from physanim_jax.env.features import features
 from physanim_jax.env.wrappers import Batched
 from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
+from physanim_jax.kinematic.joystick import JoystickScript
 
 
 def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
@@ -107,16 +108,21 @@ def start_states(library: ClipLibrary, starts: int) -> PlaybackState:
 
 def tracking_errors(env, state) -> dict:
     """Per-frame errors of one env state (unbatched), world frame: mean body-origin distance (m),
-    mean absolute hinge-angle difference (rad), horizontal root distance (m)."""
+    mean absolute hinge-angle difference (rad), horizontal root distance (m); for a controller
+    with inputs also the horizontal COM velocities [2] of both characters and the controller's
+    desired velocity [2] (m/s, world), which `summarise` compares."""
     sim = features(env.tables, env.physics.kinematics(state.physics))
-    ref = reference_features(env.reference, state.reference)
+    q_ref, v_ref = env.controller.pose(state.reference)
+    ref = env.reference_features(state.reference, (q_ref, v_ref))
     q_sim = env.physics.qpos(state.physics)
-    q_ref, _ = env.controller.pose(state.reference)
-    return {
+    out = {
         "position": jnp.mean(jnp.linalg.norm(sim.body_pos - ref.body_pos, axis=-1)),
         "joint": jnp.mean(jnp.abs(q_sim[env.qpos_adr] - q_ref[env.qpos_adr])),
         "root": jnp.linalg.norm(sim.body_pos[0, :2] - ref.body_pos[0, :2]),
     }
+    if env.controller.inputs:
+        out |= {"sim_velocity": sim.com_vel[:2], "ref_velocity": ref.com_vel[:2], "desired_velocity": env.controller.desired_velocity(state.reference)}
+    return out
 
 
 def push_forces(key: jax.Array, num_envs: int, steps: int, dt: float, config: EvalConfig) -> jax.Array:
@@ -131,12 +137,13 @@ def push_forces(key: jax.Array, num_envs: int, steps: int, dt: float, config: Ev
     return force * jnp.asarray(on, jnp.float32)[:, None, None]
 
 
-def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable | None = None) -> Callable:
+def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable | None = None, inputs: np.ndarray | None = None) -> Callable:
     """`rollout(act, params, key, pushes [steps, E, 3] or None) -> per-frame dict [steps, E]` of
     `tracking_errors` plus "alive" (the frame was reached and the episode has not failed) and
     "failed" (this step ended the episode in a failure). `act(params, obs [E, N_obs]) -> actions`
     is static (compiled once per function), `params` any pytree it reads. `step(state, action,
-    push)` defaults to `env.step`."""
+    push, inputs)` defaults to `env.step`; `inputs` [steps, I]: the controller's input at each
+    step, the same for every episode (a joystick script); None: its random input."""
     step = env.step if step is None else step
     reset = jax.vmap(env.reset_from)
     errors = jax.vmap(lambda s: tracking_errors(env, s))
@@ -146,15 +153,20 @@ def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable
         state = reset(starts, jax.random.split(key, num))
         no_push = jnp.zeros((steps, num, 3), jnp.float32)
 
-        def one_step(carry, push):
-            state, running = carry
-            state = jax.vmap(step)(state, act(params, state.obs), push)
+        def one_step(carry, xs):
+            (state, running), (push, command) = carry, xs
+            state = jax.vmap(step, in_axes=(0, 0, 0, None))(state, act(params, state.obs), push, command)
             failed = running * failure(state)
             frame = errors(state) | {"alive": running * (1.0 - failed), "failed": failed}
             return (state, running * (1.0 - state.done)), frame
 
-        _, frames = jax.lax.scan(one_step, (state, jnp.ones(num, jnp.float32)), no_push if pushes is None else pushes)
+        xs = (no_push if pushes is None else pushes, commands)
+        _, frames = jax.lax.scan(one_step, (state, jnp.ones(num, jnp.float32)), xs)
         return frames
+
+    commands = None if inputs is None else jnp.asarray(inputs, jnp.float32)
+    if commands is not None and commands.shape != (steps, len(env.controller.inputs)):
+        raise ValueError(f"joystick inputs must be [{steps} steps, {len(env.controller.inputs)} inputs], got {tuple(commands.shape)}")
 
     return jax.jit(rollout, static_argnums=0)
 
@@ -189,27 +201,74 @@ def summarise(frames: dict, clip_of: np.ndarray, names: Sequence[str], dt: float
                 "max": float(100.0 * (root * a).max()) if a.any() else math.nan,
             },
             "push_survival": None,
+            "command": None,
         }
         if pushed is not None:
             row["push_survival"] = float(1.0 - np.asarray(pushed["failed"], np.float64)[:, cols].sum(0).mean())
+        if "desired_velocity" in frames:
+            row["command"] = command_errors({k: frames[k][:, cols] for k in COMMAND_KEYS}, a, round(COMMAND_WINDOW_SECONDS / dt))
         out[name] = row
     return out
 
 
-def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callable | None = None) -> Callable:
+COMMAND_KEYS = ("sim_velocity", "ref_velocity", "desired_velocity")
+COMMAND_WINDOW_SECONDS = 1.0
+"""Velocities are compared averaged over the last second (about one gait cycle), so the sway
+within a stride is not counted as an error."""
+MIN_COMMAND_SPEED = 0.1
+"""Frames whose desired speed (m/s) is below this have no direction to compare."""
+
+
+def _trailing_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """[T, E, 2] means over the last `window` frames (NaN before a full window)."""
+    c = np.cumsum(x, axis=0)
+    out = np.full_like(x, np.nan)
+    out[window - 1 :] = c[window - 1 :] - np.concatenate([np.zeros_like(c[:1]), c[:-window]])
+    return out / window
+
+
+def command_errors(frames: dict, alive: np.ndarray, window: int) -> dict:
+    """How well both characters follow the controller's desired velocity (host side):
+    {"velocity_error_m_s": {"simulated", "reference"}, "heading_error_deg": {"simulated",
+    "reference"}}: |v - v_desired| and the angle between their directions, v the horizontal COM
+    velocity and v_desired the desired velocity, each averaged over the last `window` frames;
+    means of episode means over the frames with a full window, the simulated character's while
+    it survives (`alive`), the reference's all of them (its own error, as a controller)."""
+    window = max(int(window), 1)
+    desired = _trailing_mean(frames["desired_velocity"], window)
+    full = np.isfinite(desired[..., 0])
+    moving = full & (np.linalg.norm(np.nan_to_num(desired), axis=-1) >= MIN_COMMAND_SPEED)
+
+    def episode_mean(values, mask):
+        counts = mask.sum(0)
+        sums = np.where(mask, np.nan_to_num(values), 0.0).sum(0)
+        return float(np.mean(sums[counts > 0] / counts[counts > 0])) if (counts > 0).any() else math.nan
+
+    out = {"velocity_error_m_s": {}, "heading_error_deg": {}}
+    for who, key, mask in (("simulated", "sim_velocity", alive > 0), ("reference", "ref_velocity", np.ones_like(full))):
+        v = _trailing_mean(frames[key], window)
+        out["velocity_error_m_s"][who] = episode_mean(np.linalg.norm(v - desired, axis=-1), full & mask)
+        turn = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(desired[..., 1], desired[..., 0])
+        out["heading_error_deg"][who] = episode_mean(np.degrees(np.abs(np.mod(turn + np.pi, 2 * np.pi) - np.pi)), moving & mask)
+    return out
+
+
+def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callable | None = None, joystick: JoystickScript | None = None) -> Callable:
     """`evaluate(act, params, seed=0) -> {clip name: figures}` on `env` (a DReConEnv) for
     `act(params, obs [E, N_obs]) -> actions` (see `make_tracking_rollout`); built once, so a
     training run re-evaluates new parameters without recompiling. The figures: starts (episodes),
-    starts (episodes), survival (fraction that reach the horizon or the clip end without
-    failing), seconds_survived {mean, min}, position_error_cm {mean, p95} (all ragdoll bodies,
-    sim vs reference, world frame), joint_error_deg {mean} (hinge angles), root_drift_cm {mean,
-    max} (horizontal), push_survival (survival of the same starts pushed; None without pushes).
-    Means are over episodes of each episode's mean over the frames it survives; p95 over all
-    those frames. Deterministic given `seed` (it only draws the push directions)."""
+    survival (fraction that reach the horizon or the clip end without failing), seconds_survived
+    {mean, min}, position_error_cm {mean, p95} (all ragdoll bodies, sim vs reference, world
+    frame), joint_error_deg {mean} (hinge angles), root_drift_cm {mean, max} (horizontal),
+    push_survival (survival of the same starts pushed; None without pushes), command
+    (`command_errors`, for a controller with inputs; else None). `joystick`: the controller's
+    input in every episode (None: its random input, seeded by `seed`). Means are over episodes
+    of each episode's mean over the frames it survives; p95 over all those frames.
+    Deterministic given `seed` (it draws the push directions and seeds the controllers)."""
     dt = env.control_dt
     steps = max(int(round(config.horizon_seconds / dt)), 1)
     starts = start_states(env.library, config.starts)
-    rollout = make_tracking_rollout(env, starts, steps, step)
+    rollout = make_tracking_rollout(env, starts, steps, step, None if joystick is None else joystick.inputs(steps, dt))
     clip_of = np.asarray(starts.clip)
 
     def evaluate(act, params, seed: int = 0):
@@ -243,6 +302,8 @@ CLIP_COLUMNS = (
     ("joint err deg", lambda r: f"{r['joint_error_deg']['mean']:.1f}"),
     ("root drift cm (mean/max)", lambda r: f"{r['root_drift_cm']['mean']:.1f}/{r['root_drift_cm']['max']:.1f}"),
     ("push survival", lambda r: "-" if r["push_survival"] is None else f"{100 * r['push_survival']:.0f}%"),
+    ("vel err m/s (sim/ref)", lambda r: "-" if r["command"] is None else "{simulated:.2f}/{reference:.2f}".format(**r["command"]["velocity_error_m_s"])),
+    ("heading err deg (sim/ref)", lambda r: "-" if r["command"] is None else "{simulated:.0f}/{reference:.0f}".format(**r["command"]["heading_error_deg"])),
 )
 
 
@@ -267,4 +328,8 @@ def flat_metrics(clips: dict) -> dict:
     pushed = [r["push_survival"] for r in clips.values() if r["push_survival"] is not None]
     if pushed:
         out["eval/push_survival"] = float(np.mean(pushed))
+    commanded = [r["command"] for r in clips.values() if r["command"] is not None]
+    if commanded:
+        out["eval/velocity_error_m_s"] = float(np.nanmean([c["velocity_error_m_s"]["simulated"] for c in commanded]))
+        out["eval/heading_error_deg"] = float(np.nanmean([c["heading_error_deg"]["simulated"] for c in commanded]))
     return out

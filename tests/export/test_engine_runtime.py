@@ -104,3 +104,12 @@ def test_runtime_refuses_a_model_that_is_not_the_sidecars(exported, tmp_path):
     (tmp_path / exported.name).write_text(exported.read_text(encoding="utf-8"), encoding="utf-8")
     with pytest.raises(ValueError, match="SHA-256"):
         load_runtime().Runtime(tmp_path / exported.name)
+
+
+def test_runtime_refuses_a_controller_it_cannot_run(exported, tmp_path):
+    side = json.loads(exported.read_text(encoding="utf-8"))
+    side["reference"]["controller"]["name"] = "motion_matching"
+    (tmp_path / side["model"]).write_bytes(exported.with_name(side["model"]).read_bytes())
+    (tmp_path / exported.name).write_text(json.dumps(side), encoding="utf-8")
+    with pytest.raises(ValueError, match="motion_matching controller"):
+        load_runtime().Runtime(tmp_path / exported.name)

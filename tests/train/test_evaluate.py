@@ -17,7 +17,7 @@ from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.train.evaluate import EvalConfig, make_tracking_evaluator, push_forces, start_states, zero_actor
 
-FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival"}
+FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival", "command"}
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +33,8 @@ def env(policy):
 def replay(env):
     """A 'simulation' that puts the ragdoll exactly on the reference every step (no physics)."""
 
-    def step(state, action, push):
-        reference = env.controller.step(state.reference)
+    def step(state, action, push, inputs=None):
+        reference = env.controller.step(state.reference, inputs)
         ended = env.controller.done(reference).astype(jnp.float32)
         return state.replace(physics=env.physics.init(*env.controller.pose(reference)), reference=reference, truncated=ended)
 

@@ -1,0 +1,90 @@
+"""The kinematic controllers' cost: motion matching's nearest-neighbour search alone, each
+controller's step alone, and the full env step with each controller beside clip playback, on the
+same character, batch and physics backend, all measured in one run.
+
+  python benchmarks/kinematic_throughput.py [--envs 1024] [--steps 20] [--physics auto]
+                                            [--rig RIG --motion CLIP ...]
+
+Default character: the DeepMimic humanoid and its locomotion set (walk, run, walker_walk_forward,
+walker_turn_left0, walker_turn_right0) from ../shared/data. "Search" is one brute-force query per
+env over the whole database (what a due search costs); "controller" is `KinematicController.step`
+under its random input (motion matching searches on schedule, but under vmap every step pays for
+the search: a `cond` becomes a select); "env" is `Batched(AutoReset(DReConEnv)).step`, whose
+reference features come from a table for playback and from the pose's kinematics otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+from env_throughput import timed
+
+from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
+from physanim_jax.kinematic import CONTROLLERS
+from physanim_jax.kinematic.motion_matching import build_database, matching_reset, query, search
+from physanim_jax.ragdoll import build_ragdoll
+from physanim_jax.rig import load
+
+DEEPMIMIC = Path(__file__).resolve().parents[2] / "shared" / "data" / "deepmimic"
+LOCOMOTION = ("humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", type=int, default=1024)
+    parser.add_argument("--steps", type=int, default=20, help="control steps per timed scan")
+    parser.add_argument("--physics", default="auto")
+    parser.add_argument("--rig", default=str(DEEPMIMIC / "humanoid3d.txt"))
+    parser.add_argument("--motion", action="append", default=[])
+    args = parser.parse_args()
+    motions_paths = args.motion or [str(DEEPMIMIC / "motions" / f"{c}.txt") for c in LOCOMOTION]
+    rig, motions = load(args.rig, motions_paths)
+    ragdoll = build_ragdoll(rig, motions)
+    n, steps = args.envs, args.steps
+    print(f"device: {jax.devices()[0].device_kind} x{jax.device_count()}; rig {rig.name}, {len(motions)} clips; {n} envs; {steps} control steps per scan")
+
+    envs = {k: DReConEnv(ragdoll, motions, EnvConfig(physics=args.physics, kinematic=k)) for k in CONTROLLERS}
+    db = build_database(envs["playback"].library, ragdoll)
+    states = jax.vmap(lambda k: matching_reset(db, k))(jax.random.split(jax.random.key(0), n))
+
+    @jax.jit
+    def searches(states):
+        def one(s):
+            return search(db, query(db, s), s.playback.clip, s.playback.frame, jnp.bool_(False))[1]
+
+        return jax.vmap(one)(states)
+
+    _, t = timed(searches, states)
+    rows = db.features.shape[0] * db.features.shape[1]
+    print(f"motion-matching search: {n / t:,.0f} queries/s ({rows} database rows x {db.features.shape[2]} features, {1e3 * t:.2f} ms per {n}-env search)")
+
+    print(f"{'controller':>16s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile env s':>14s}")
+    base = None
+    for kind, env in envs.items():
+        controller = env.controller
+        refs = jax.vmap(controller.reset)(jax.random.split(jax.random.key(1), n))
+
+        @jax.jit
+        def kinematic(refs, controller=controller):
+            return jax.lax.scan(lambda r, _: (jax.vmap(controller.step)(r), None), refs, None, length=steps)[0]
+
+        _, t_kin = timed(kinematic, refs)
+        batched = Batched(AutoReset(env))
+        env_states = batched.reset(jax.random.key(0), n)
+        actions = jnp.zeros((steps, n, env.action_size), jnp.float32)
+
+        @jax.jit
+        def full(states, actions, batched=batched):
+            return jax.lax.scan(lambda s, a: (batched.step(s, a), None), states, actions)[0].obs
+
+        compile_full, t_full = timed(full, env_states, actions)
+        rate = n * steps / t_full
+        base = rate if base is None else base
+        print(f"{kind:>16s} {n * steps / t_kin:19,.0f} {rate:12,.0f} {rate / base:15.2f} {compile_full:14.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""The kinematic controllers by name (`EnvConfig.kinematic`), each described once: how it is
+built, which inputs an engine (or a joystick script) must supply, and what its desired velocity
+and flags mean. The env builds from this table; the sidecar and the docs read it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Callable, Sequence
+
+from physanim_jax.assets import ASSETS
+from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, make_clip_playback
+
+DEFAULT_STATE_MACHINE = ASSETS / "state_machines" / "deepmimic_locomotion.yaml"
+"""The state machine used when `EnvConfig.state_machine` is empty (the DeepMimic locomotion set)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerKind:
+    """One controller: `make(library, ragdoll, clip_names, state_machine_path)` builds it;
+    `inputs(state_machine_path)` lists its inputs as {"name", "meaning"} (cheap: nothing is
+    built); `desired_velocity` and `flags` say what the observation's two controller terms hold."""
+
+    name: str
+    summary: str
+    make: Callable[..., KinematicController]
+    inputs: Callable[[str], list[dict]]
+    desired_velocity: str
+    flags: str
+
+
+def state_machine_path(path: str | os.PathLike) -> str:
+    """The YAML a state machine controller reads: `path`, or the bundled default when empty."""
+    return os.fspath(path) if os.fspath(path) else os.fspath(DEFAULT_STATE_MACHINE)
+
+
+def _make_playback(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: str) -> KinematicController:
+    return make_clip_playback(library)
+
+
+def _make_state_machine(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: str) -> KinematicController:
+    from physanim_jax.kinematic.state_machine import load_state_machine, make_state_machine
+
+    compiled = load_state_machine(state_machine_path(machine), clip_names, [bool(c) for c in library.cyclic], library.dt)
+    return make_state_machine(library, compiled)
+
+
+def _make_motion_matching(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: str) -> KinematicController:
+    from physanim_jax.kinematic.motion_matching import make_motion_matching
+
+    return make_motion_matching(library, ragdoll)
+
+
+def _state_machine_inputs(machine: str) -> list[dict]:
+    from physanim_jax.kinematic.state_machine import load_state_machine_config
+
+    config = load_state_machine_config(state_machine_path(machine))
+    role = {config.speed_input: "the desired speed (m/s)", config.direction_input: "the desired direction (rad, relative to the reference's heading)"}
+    out = []
+    for x in config.inputs:
+        kind = "a button, 0 or 1" if x.kind == "flag" else f"a value, trained on [{x.low:g}, {x.high:g}]"
+        meaning = f"{role[x.name]}; " if x.name in role else ""
+        out.append({"name": x.name, "meaning": meaning + kind + (" (observed as a flag)" if x.name in config.flags else "")})
+    return out
+
+
+def _matching_inputs(machine: str) -> list[dict]:
+    from physanim_jax.kinematic.motion_matching import INPUTS, MatchingConfig
+
+    low, high = MatchingConfig().speed_range
+    meaning = {
+        "direction": "the desired direction of travel (rad, world yaw, counter-clockwise from +x)",
+        "speed": f"the desired speed (m/s), trained on [{low:g}, {high:g}]",
+    }
+    return [{"name": n, "meaning": meaning[n]} for n in INPUTS]
+
+
+CONTROLLERS = {
+    k.name: k
+    for k in (
+        ControllerKind(
+            name="playback",
+            summary="the clips as they are, a random clip and frame per episode",
+            make=_make_playback,
+            inputs=lambda machine: [],
+            desired_velocity="the reference root's world (x, y) velocity: reference qvel[0:2] with the playback offset's rotation applied",
+            flags="[0, 0]",
+        ),
+        ControllerKind(
+            name="state_machine",
+            summary="a hierarchical state machine (`EnvConfig.state_machine`, YAML) under a random command",
+            make=_make_state_machine,
+            inputs=_state_machine_inputs,
+            desired_velocity="speed * (cos(h + d), sin(h + d)): the speed and direction inputs, h the reference root's heading",
+            flags="the machine's two flag inputs (0 where unassigned)",
+        ),
+        ControllerKind(
+            name="motion_matching",
+            summary="motion matching over a feature database of the clips, on a random joystick",
+            make=_make_motion_matching,
+            inputs=_matching_inputs,
+            desired_velocity="speed * (cos(direction), sin(direction)): the joystick's goal velocity, world",
+            flags="[0, 0]",
+        ),
+    )
+}
+"""Every controller `EnvConfig.kinematic` may name."""
+
+
+def make_controller(name: str, library: ClipLibrary, ragdoll, clip_names: Sequence[str], state_machine: str = "") -> KinematicController:
+    """The controller called `name` over `library` (see `CONTROLLERS`)."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"unknown kinematic controller {name!r}; available: {list(CONTROLLERS)}")
+    return CONTROLLERS[name].make(library, ragdoll, clip_names, state_machine)
