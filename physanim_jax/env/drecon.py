@@ -1,8 +1,9 @@
 """The DReCon environment: a simulated ragdoll tracking the reference character.
 
-Four skeletons, each feeding the next: the reference character (a kinematic controller, here
-clip playback) -> the reference ragdoll (its pose as ragdoll coordinates, with kinematics but
-no physics: `features.ReferenceTable`) -> the simulated ragdoll (the physics backend, driven by
+Four skeletons, each feeding the next: the reference character (a kinematic controller,
+`EnvConfig.kinematic`) -> the reference ragdoll (its pose as ragdoll coordinates, with
+kinematics but no physics: `features.ReferenceTable` for clip frames as they are, else the
+pose's kinematics each step) -> the simulated ragdoll (the physics backend, driven by
 the policy through the motor update) -> the target animation rig (`qpos_to_pose` of the
 simulated qpos, through `ragdoll.mapping`; reachable from `EnvState.physics`).
 
