@@ -66,14 +66,18 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _played(args: argparse.Namespace):
-    """`play`'s result for the checkpoint, clip and span the command line names."""
+def _played(args: argparse.Namespace, span=None):
+    """`play`'s result for the checkpoint, clip and span the command line names; `span(motion,
+    duration, scripted)`: the span to play (default: the --duration given)."""
     from physanim_jax.checkpoints.policy import load_policy
     from physanim_jax.retarget.play import load_motions_for, play
 
     policy = load_policy(args.checkpoint, args.step)
-    motions = load_motions_for(policy, args.motion) if args.motion else None
-    return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=args.duration, joystick=args.joystick)
+    motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
+    duration = args.duration
+    if span is not None and 0 <= args.clip < len(motions):
+        duration = span(motions[args.clip], duration, args.joystick is not None)
+    return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=duration, joystick=args.joystick)
 
 
 def _play(args: argparse.Namespace) -> int:
@@ -95,14 +99,26 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.render import check_gif, choose_gl
+    from physanim_jax.retarget.render import check_video, choose_gl
 
     choose_gl()
-    check_gif(args.out)
-    from physanim_jax.retarget.render import render_frames, write_gif
+    check_video(args.out)
+    from physanim_jax.retarget.render import default_duration, render_frames, write_video
 
-    result = _played(args)
-    print(f"Wrote {write_gif(render_frames(result, args.width, args.height), result.simulated.fps, args.out)}")
+    result = _played(args, default_duration)
+    frames = render_frames(result, args.width, args.height, overlay=args.overlay)
+    print(f"Wrote {write_video(frames, result.simulated.fps, args.out)}")
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from physanim_jax.retarget.render import default_duration
+    from physanim_jax.retarget.view import check_html, write_view
+
+    check_html(args.out)
+    result = _played(args, default_duration)
+    title = f"{result.rig.name}: {result.simulated.name.removesuffix('_simulated')}"
+    print(f"Wrote {write_view(result, args.out, title)}")
     return 0
 
 
@@ -222,13 +238,18 @@ def make_parser() -> argparse.ArgumentParser:
     pa.set_defaults(func=_play)
     rn = sub.add_parser(
         "render",
-        help="a GIF of the reference and simulated ragdolls side by side (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)",
+        help="a GIF or MP4 of the reference and simulated ragdolls, labelled (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)",
     )
     _playback_args(rn)
-    rn.add_argument("--out", required=True, metavar="GIF", help="result.gif")
+    rn.add_argument("--out", required=True, metavar="VIDEO", help="result.gif or result.mp4 (by the suffix); a cyclic clip's default span is 10 s")
+    rn.add_argument("--overlay", action="store_true", help="both ragdolls in one panel, in two colours (default: side by side)")
     rn.add_argument("--width", type=int, default=320, help="width of each panel in pixels")
     rn.add_argument("--height", type=int, default=320, help="height in pixels")
     rn.set_defaults(func=_render)
+    vw = sub.add_parser("view", help="one self-contained HTML file that plays the reference and the simulation in a browser, with a timeline")
+    _playback_args(vw)
+    vw.add_argument("--out", default="result.html", metavar="HTML", help="default result.html; a cyclic clip's default span is 10 s")
+    vw.set_defaults(func=_view)
     ev = sub.add_parser(
         "evaluate", help="how well a trained policy tracks its clips: survival and tracking errors from evenly spaced starts"
     )

@@ -1,5 +1,6 @@
-"""`physanim render`: a GIF of the reference and the simulated ragdoll side by side, drawn with
-MuJoCo's offscreen renderer.
+"""`physanim render`: a GIF or MP4 of the reference and the simulated ragdoll, side by side and
+labelled or overlaid in two colours, on a lit checker floor, each camera following its root, the
+tracking error and a fall marked on every frame; drawn with MuJoCo's offscreen renderer.
 
 It needs an OpenGL backend for offscreen rendering, chosen by MuJoCo's `MUJOCO_GL`: "egl"
 (a GPU driver's or Mesa's libEGL: the default here when no display is set), "osmesa" (Mesa's
@@ -37,49 +38,167 @@ def _renderer(model, width: int, height: int):
         ) from e
 
 
-def render_frames(result: PlayResult, width: int = 320, height: int = 320) -> np.ndarray:
-    """[T, height, 2 * width, 3] uint8: the reference ragdoll (left) and the simulated one (right),
-    each followed by a side-view camera at its root."""
+VIDEO_SUFFIXES = (".gif", ".mp4")
+"""What `render` writes, chosen by the output's suffix."""
+
+CYCLIC_SECONDS = 10.0
+"""Default render length of a cyclic clip (one loop of the DeepMimic walk lasts 1.3 s)."""
+
+def default_duration(motion, duration: float | None, scripted: bool) -> float | None:
+    """The span to render: `duration` if given; a cyclic clip's `CYCLIC_SECONDS` (several loops,
+    not one) unless a joystick script sets the span; else None (to the clip's end)."""
+    if duration is None and not scripted and motion.cyclic:
+        return CYCLIC_SECONDS
+    return duration
+
+
+REFERENCE_RGBA = (0.30, 0.55, 0.90, 1.0)
+SIMULATED_RGBA = (0.95, 0.55, 0.20, 1.0)
+"""The two ragdolls' colours (blue: what the policy tracks; orange: the simulation)."""
+
+
+def render_model(ragdoll):
+    """The ragdoll's MjModel for pictures only: a lit checker floor and a light sky, the
+    physics untouched (the trained model is never changed)."""
     import mujoco
 
-    model = result.ragdoll.model
-    if model.vis.global_.offwidth < width or model.vis.global_.offheight < height:
-        model.vis.global_.offwidth, model.vis.global_.offheight = max(width, 640), max(height, 480)
+    spec = mujoco.MjSpec.from_string(ragdoll.xml)
+    spec.add_texture(name="render_checker", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                     rgb1=[0.82, 0.82, 0.80], rgb2=[0.62, 0.64, 0.66], width=256, height=256)  # fmt: skip
+    spec.add_texture(name="render_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                     rgb1=[0.78, 0.86, 0.95], rgb2=[0.97, 0.98, 1.0], width=64, height=64)  # fmt: skip
+    # texuniform: the checker repeats per metre (0.5 m squares), not once over the plane.
+    material = spec.add_material(name="render_floor", texrepeat=[1.0, 1.0], texuniform=True, reflectance=0.0, specular=0.1)
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "render_checker"
+    for geom in spec.geoms:
+        if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            geom.material = "render_floor"
+            geom.size = [20.0, 20.0, 0.05]  # a visible extent: 1 m checks over 40 m
+    spec.worldbody.add_light(pos=[0.0, -2.0, 5.0], dir=[0.0, 0.3, -1.0], diffuse=[0.7, 0.7, 0.7], castshadow=True)
+    spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+    return spec.compile()
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
+
+
+def _label(image, text: str, xy: tuple[int, int], rgb: tuple[int, int, int], font) -> None:
+    """Draw `text` at `xy` on a dark box (readable on sky and floor alike)."""
+    from PIL import ImageDraw
+
+    draw = ImageDraw.Draw(image)
+    box = draw.textbbox(xy, text, font=font)
+    pad = max(2, font.size // 5)
+    draw.rectangle((box[0] - pad, box[1] - pad, box[2] + pad, box[3] + pad), fill=(20, 24, 30))
+    draw.text(xy, text, fill=rgb, font=font)
+
+
+def _rgb(rgba) -> tuple[int, int, int]:
+    return tuple(int(round(255 * c)) for c in rgba[:3])
+
+
+def render_frames(result: PlayResult, width: int = 320, height: int = 320, overlay: bool = False) -> np.ndarray:
+    """[T, height, W, 3] uint8 frames of a play result: the reference ragdoll (blue) and the
+    simulated one (orange), side by side (W = 2 width, each panel labelled, its camera following
+    its own root) or overlaid in one panel (W = width, the camera following the simulated root);
+    each frame shows the tracking error, and "fell" from the frame the episode would have ended."""
+    import mujoco
+    from PIL import Image
+
+    model = render_model(result.ragdoll)
+    model.vis.global_.offwidth, model.vis.global_.offheight = max(width, 640), max(height, 480)
     renderer = _renderer(model, width, height)
+    body_geoms = model.geom_bodyid > 0
     data = mujoco.MjData(model)
+    other = mujoco.MjData(model)
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
     camera.distance, camera.azimuth, camera.elevation = 3.0, 90.0, -15.0
-    frames = np.empty((len(result.simulated_qpos), height, 2 * width, 3), np.uint8)
+    panels = 1 if overlay else 2
+    font = _font(max(9, height // 18))
+    frames = np.empty((len(result.simulated_qpos), height, panels * width, 3), np.uint8)
+
+    def colour(rgba, alpha=1.0):
+        model.geom_rgba[body_geoms] = (*rgba[:3], alpha)
+
+    def draw(qpos, rgba, root):
+        data.qpos[:] = qpos
+        mujoco.mj_forward(model, data)
+        camera.lookat[:] = [root[0], root[1], 0.9]
+        colour(rgba)
+        renderer.update_scene(data, camera)
+
     try:
-        for t, pair in enumerate(zip(result.reference_qpos, result.simulated_qpos, strict=True)):
-            for side, qpos in enumerate(pair):
-                data.qpos[:] = qpos
-                mujoco.mj_forward(model, data)
-                camera.lookat[:] = [qpos[0], qpos[1], 0.9]
-                renderer.update_scene(data, camera)
-                frames[t, :, side * width : (side + 1) * width] = renderer.render()
+        for t, (ref, sim) in enumerate(zip(result.reference_qpos, result.simulated_qpos, strict=True)):
+            if overlay:
+                draw(sim, SIMULATED_RGBA, sim)
+                other.qpos[:] = ref
+                mujoco.mj_forward(model, other)
+                colour(REFERENCE_RGBA, 0.4)
+                mujoco.mjv_addGeoms(model, other, mujoco.MjvOption(), mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, renderer.scene)
+                shots = [(renderer.render(), None)]
+            else:
+                shots = []
+                for qpos, rgba, name in ((ref, REFERENCE_RGBA, "reference"), (sim, SIMULATED_RGBA, "simulated")):
+                    draw(qpos, rgba, qpos)
+                    shots.append((renderer.render(), (name, rgba)))
+            image = Image.fromarray(np.concatenate([shot for shot, _ in shots], axis=1))
+            margin = max(3, height // 40)
+            for side, (_, label) in enumerate(shots):
+                if label is not None:
+                    _label(image, label[0], (side * width + margin, margin), _rgb(label[1]), font)
+            if overlay:
+                _label(image, "reference", (margin, margin), _rgb(REFERENCE_RGBA), font)
+                _label(image, "simulated", (margin + width // 2, margin), _rgb(SIMULATED_RGBA), font)
+            status = f"{100 * result.tracking_error[t]:.1f} cm  {t / result.simulated.fps:.1f} s"
+            _label(image, status, (margin, height - margin - font.size - 2), (235, 235, 235), font)
+            if result.failed_at is not None and t >= result.failed_at:
+                _label(image, "fell", (panels * width - margin - 3 * font.size, height - margin - font.size - 2), (240, 70, 60), font)
+            frames[t] = np.asarray(image)
     finally:
         renderer.close()
     return frames
 
 
-def check_gif(out: str | os.PathLike) -> Path:
-    """`out` if it names a .gif, else ValueError (checked before anything is simulated)."""
+def check_video(out: str | os.PathLike) -> Path:
+    """`out` if it names a .gif or .mp4, else ValueError (checked before anything is simulated)."""
     out = Path(out)
-    if out.suffix.lower() != ".gif":
-        raise ValueError(f"{out}: the output must end in .gif")
+    if out.suffix.lower() not in VIDEO_SUFFIXES:
+        raise ValueError(f"{out}: the output must end in {' or '.join(VIDEO_SUFFIXES)}")
     return out
 
 
-def write_gif(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
-    """An animated GIF of `frames` [T, H, W, 3] uint8 at `fps`, written atomically."""
-    from PIL import Image
-
+def write_video(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
+    """`frames` [T, H, W, 3] uint8 at `fps` as an animated GIF or an H.264 MP4 (by the suffix,
+    through imageio-ffmpeg's own ffmpeg binary), written atomically."""
     from physanim_jax.io import atomic_open
 
-    out = check_gif(out)
-    images = [Image.fromarray(f) for f in frames]
-    with atomic_open(out, "wb") as f:
-        images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)
+    out = check_video(out)
+    if out.suffix.lower() == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(f) for f in frames]
+        with atomic_open(out, "wb") as f:
+            images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)
+        return out
+    import imageio_ffmpeg
+
+    # yuv420p (what every player decodes) needs even sizes: pad by one row / column.
+    t, h, w, _ = frames.shape
+    frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
+    tmp = out.with_name(f".{out.name}.partial.mp4")
+    try:
+        writer = imageio_ffmpeg.write_frames(str(tmp), (w + w % 2, h + h % 2), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                                             macro_block_size=1, ffmpeg_log_level="error")  # fmt: skip
+        writer.send(None)
+        for frame in frames:
+            writer.send(np.ascontiguousarray(frame))
+        writer.close()
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
     return out

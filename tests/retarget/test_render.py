@@ -1,33 +1,74 @@
 """`physanim render` end to end in a child process (MuJoCo picks its OpenGL backend at import),
-skipped where the machine has no offscreen OpenGL."""
+skipped where the machine has no offscreen OpenGL; the video writers and the default span in-process."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+from shared_data import DATA
 from training_runs import subprocess_env
 
 
-def test_render_writes_a_side_by_side_gif(trained_run, tmp_path):
+def test_render_writes_labelled_panels_on_a_floor(trained_run, tmp_path):
     from PIL import Image
 
     out = tmp_path / "r.gif"
-    cmd = [sys.executable, "-m", "physanim_jax.cli", "render", str(trained_run), "--duration", "0.3", "--width", "64", "--height", "48", "--out", str(out)]
+    cmd = [sys.executable, "-m", "physanim_jax.cli", "render", str(trained_run), "--duration", "0.3", "--width", "160", "--height", "120", "--out", str(out)]
     proc = subprocess.run(cmd, env=subprocess_env(), capture_output=True, text=True, timeout=300, cwd=tmp_path)
     if proc.returncode == 2 and "offscreen rendering is unavailable" in proc.stderr:
         pytest.skip("no offscreen OpenGL here: " + proc.stderr.strip().splitlines()[-1][:200])
     assert proc.returncode == 0, proc.stderr[-3000:]
     image = Image.open(out)
-    assert image.size == (128, 48)  # reference and simulated panels side by side
+    assert image.size == (320, 120)  # reference and simulated panels side by side
     assert image.n_frames == 10  # 0.3 s at 30 Hz, plus frame 0
-    left, right = image.convert("RGB").crop((0, 0, 64, 48)), image.convert("RGB").crop((64, 0, 128, 48))
-    assert left.getextrema() != ((0, 0), (0, 0), (0, 0)) and right.getextrema() != ((0, 0), (0, 0), (0, 0))
+    frame = np.asarray(image.convert("RGB")).astype(int)
+    sky = frame[20:30, 120:150].reshape(-1, 3).mean(0)
+    for left in (0, 160):  # each panel's label: a dark box with coloured text where the sky is light
+        label = frame[2:14, left + 2 : left + 50].reshape(-1, 3)
+        assert label.mean() < sky.mean() - 60 and label.std(0).max() > 25
+    # The floor's checker: two clearly different greys in the lower part of each panel.
+    floor = frame[70:100, 5:60].reshape(-1, 3).mean(1)
+    assert np.percentile(floor, 90) - np.percentile(floor, 10) > 25
+    # The reference is blue, the simulation orange.
+    ref, sim = frame[:, :160].reshape(-1, 3), frame[:, 160:].reshape(-1, 3)
+    assert ((ref[:, 2] - ref[:, 0]) > 80).sum() > 50 and ((sim[:, 0] - sim[:, 2]) > 80).sum() > 50
+
+
+def test_gif_and_mp4_hold_the_same_frames(tmp_path):
+    import imageio_ffmpeg
+    from PIL import Image
+
+    from physanim_jax.retarget.render import write_video
+
+    frames = np.zeros((12, 33, 47, 3), np.uint8)  # odd sizes: the MP4 pads them even
+    frames[:, :, :, 0] = np.arange(12, dtype=np.uint8)[:, None, None] * 20
+    gif, mp4 = write_video(frames, 30.0, tmp_path / "a.gif"), write_video(frames, 30.0, tmp_path / "a.mp4")
+    assert Image.open(gif).n_frames == 12
+    reader = imageio_ffmpeg.read_frames(str(mp4))
+    meta = next(reader)
+    decoded = [np.frombuffer(f, np.uint8).reshape(meta["size"][1], meta["size"][0], 3) for f in reader]
+    assert len(decoded) == 12 and tuple(meta["size"]) == (48, 34) and meta["fps"] == pytest.approx(30.0)
+    assert abs(int(decoded[6][:33, :47, 0].mean()) - 120) < 8  # the content survived the encoding
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_a_cyclic_clip_renders_several_loops():
+    from physanim_jax.retarget.render import default_duration
+    from physanim_jax.rig import load
+
+    _, (walk,) = load(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"])
+    assert walk.cyclic
+    seconds = default_duration(walk, None, scripted=False)
+    assert seconds > 3 * walk.num_frames / walk.fps
+    assert default_duration(walk, 2.0, scripted=False) == 2.0 and default_duration(walk, None, scripted=True) is None
 
 
 def test_render_refuses_another_extension(trained_run, tmp_path, capsys):
     from physanim_jax.cli import main
 
-    assert main(["render", str(trained_run), "--out", str(tmp_path / "r.mp4")]) == 2
-    assert ".gif" in capsys.readouterr().err
+    assert main(["render", str(trained_run), "--out", str(tmp_path / "r.avi")]) == 2
+    err = capsys.readouterr().err
+    assert ".gif" in err and ".mp4" in err

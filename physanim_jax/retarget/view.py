@@ -1,0 +1,94 @@
+"""`physanim view`: one self-contained HTML file that plays a play result in the browser.
+
+The reference and the simulated ragdoll (their colliders: capsules, boxes, spheres) over a
+checker floor, a timeline to scrub, play/pause, speed, and the tracking error plotted under it,
+falls marked. three.js (r160, MIT, `assets/viewer/`) is inlined and imported from a Blob URL, and
+the frames are inlined as JSON, so the file opens anywhere with no network and no server.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+import re
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from physanim_jax.assets import ASSETS
+
+if TYPE_CHECKING:
+    from physanim_jax.retarget.play import PlayResult
+
+VIEWER = ASSETS / "viewer"
+GEOM_KINDS = {2: "sphere", 3: "capsule", 6: "box"}
+"""MuJoCo geom types (mjGEOM_SPHERE, CAPSULE, BOX) the ragdoll builder makes, by viewer name."""
+
+
+def _script_text(text: str) -> str:
+    """Text safe inside a <script> element (a literal "</" would end it)."""
+    return text.replace("</", "<\\/")
+
+
+def view_data(result: PlayResult, title: str) -> dict:
+    """What the viewer draws: each body collider's kind and size, and per frame each collider's
+    world pose (x, y, z, qw, qx, qy, qz) in both characters, the simulated root and the error (m)."""
+    import mujoco
+
+    model = result.ragdoll.model
+    geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] > 0]
+    unknown = {int(model.geom_type[g]) for g in geoms} - set(GEOM_KINDS)
+    if unknown:
+        raise ValueError(f"the viewer draws spheres, capsules and boxes; the ragdoll has geom types {sorted(unknown)}")
+    data = mujoco.MjData(model)
+    quat = np.empty(4)
+
+    def poses(qpos: np.ndarray) -> list[list[float]]:
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        out = []
+        for g in geoms:
+            mujoco.mju_mat2Quat(quat, data.geom_xmat[g])
+            out.append([round(float(v), 4) for v in (*data.geom_xpos[g], *quat)])
+        return out
+
+    frames = []
+    for t, (ref, sim) in enumerate(zip(result.reference_qpos, result.simulated_qpos, strict=True)):
+        frames.append({
+            "reference": poses(ref),
+            "simulated": poses(sim),
+            "simulated_root": [round(float(v), 4) for v in sim[:3]],
+            "error": round(float(result.tracking_error[t]), 5),
+        })  # fmt: skip
+    return {
+        "title": title,
+        "fps": float(result.simulated.fps),
+        "failed_at": result.failed_at,
+        "geoms": [{"type": GEOM_KINDS[int(model.geom_type[g])], "size": [float(s) for s in model.geom_size[g]]} for g in geoms],
+        "frames": frames,
+    }
+
+
+def check_html(out: str | os.PathLike) -> Path:
+    """`out` if it names an .html file, else ValueError (checked before anything is simulated)."""
+    out = Path(out)
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise ValueError(f"{out}: the output must end in .html")
+    return out
+
+
+def write_view(result: PlayResult, out: str | os.PathLike, title: str) -> Path:
+    """The viewer of `result` as one HTML file, written atomically."""
+    from physanim_jax.io import atomic_write_text
+
+    out = check_html(out)
+    page = (VIEWER / "viewer.html").read_text(encoding="utf-8")
+    three = (VIEWER / "three.module.min.js").read_text(encoding="utf-8")
+    data = json.dumps(view_data(result, title), separators=(",", ":"))
+    parts = {"TITLE": html.escape(title), "DATA": _script_text(data), "THREE": _script_text(three)}
+    # One pass: the inlined texts are never searched for placeholders themselves.
+    page = re.sub(r"__(TITLE|DATA|THREE)__", lambda m: parts[m.group(1)], page)
+    atomic_write_text(out, page)
+    return out
