@@ -1,6 +1,7 @@
 """physanim-jax: physics-based character animation controllers from a rigged, animated character."""
 
 import os
+import sys
 
 __version__ = "0.1.0"
 
@@ -11,3 +12,9 @@ __version__ = "0.1.0"
 _XLA_WORKAROUND = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if "xla_cpu_enable_concurrency_optimized_scheduler" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_XLA_WORKAROUND}".strip()
+
+# MuJoCo picks its OpenGL platform once, when `mujoco` is first imported; on a Linux machine
+# with no display the default (GLFW) cannot open a context, so offscreen rendering (`render`,
+# the checkpoint renders in TensorBoard) defaults to EGL there. A user's own MUJOCO_GL wins.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
+    os.environ["MUJOCO_GL"] = "egl"

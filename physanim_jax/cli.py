@@ -99,11 +99,9 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.render import check_video, choose_gl
+    from physanim_jax.retarget.render import check_video, default_duration, render_frames, write_video
 
-    choose_gl()
     check_video(args.out)
-    from physanim_jax.retarget.render import default_duration, render_frames, write_video
 
     result = _played(args, default_duration)
     frames = render_frames(result, args.width, args.height, overlay=args.overlay)

@@ -71,9 +71,8 @@ def play(
     """Run the deterministic policy from `clip`'s frame `start_frame` (of `motions`, default the
     checkpoint's own clips) for `duration` seconds (default: to the joystick script's end, or
     the clip's end). `joystick`: the kinematic controller's input over time (a `JoystickScript`
-    or its file, `load_joystick`);
-    None: its own random input, seeded by `start_frame`'s fixed key. No auto-reset: after a
-    failure the simulation simply continues (the fall is part of the result)."""
+    or its file, `load_joystick`); None: its own random input, from a fixed key. No auto-reset:
+    after a failure the simulation simply continues (the fall is part of the result)."""
     config = policy.config
     ragdoll = policy.ragdoll
     motions = list(motions) if motions else policy.motions
@@ -94,35 +93,43 @@ def play(
     if joystick is not None and joystick.names != env.controller.inputs:
         raise ValueError(f"the joystick script's inputs {list(joystick.names)} are not the controller's {list(env.controller.inputs)}")
     inputs = None if joystick is None else jnp.asarray(joystick.inputs(steps, dt))
-    act = make_policy(policy.networks, policy.params, policy.normalizer, deterministic=True)
     start = PlaybackState(clip=jnp.int32(clip), frame=jnp.int32(start_frame), offset=jnp.zeros(3, jnp.float32))
+    episode = make_episode(env, policy.networks, steps)
+    sim_q, ref_q, failed = jax.device_get(episode(policy.params, policy.normalizer, start, jax.random.key(0), inputs))
+    return play_result(ragdoll, sim_q, ref_q, failed, 1.0 / dt, motions[clip].name)
 
-    @jax.jit
-    def rollout(key):
+
+def make_episode(env: DReConEnv, networks, steps: int):
+    """`episode(params, normalizer, start, key, inputs) -> (simulated qpos [steps + 1, nq],
+    reference qpos [steps + 1, nq], failed [steps + 1])`: the deterministic policy from the clip
+    frame `start` (`PlaybackState`) for `steps` control steps, no auto-reset; `inputs` [steps, I]
+    the controller's input per step, or None (its random input, from `key`). Jitted: a
+    training run calls it with new parameters without recompiling."""
+
+    def episode(params, normalizer, start, key, inputs):
+        act = make_policy(networks, params, normalizer, deterministic=True)
         state = env.reset_from(start, key)
 
         def one_step(state, command):
             nxt = env.step(state, act(state.obs, None), inputs=command)
-            failed = nxt.terminated
-            ref_qpos, _ = env.controller.pose(nxt.reference)
-            return nxt, (env.physics.qpos(nxt.physics), ref_qpos, failed)
+            return nxt, (env.physics.qpos(nxt.physics), env.controller.pose(nxt.reference)[0], nxt.terminated)
 
         first = (env.physics.qpos(state.physics), env.controller.pose(state.reference)[0], jnp.zeros((), jnp.float32))
-        _, (sim, ref, failed) = jax.lax.scan(one_step, state, inputs, length=steps)
-        stack = lambda a, b: jnp.concatenate([a[None], b])  # noqa: E731
-        return stack(first[0], sim), stack(first[1], ref), stack(first[2], failed)
+        _, rest = jax.lax.scan(one_step, state, inputs, length=steps)
+        return tuple(jnp.concatenate([a[None], b]) for a, b in zip(first, rest))
 
-    sim_q, ref_q, failed = jax.device_get(rollout(jax.random.key(0)))
-    fps = 1.0 / dt
-    name = motions[clip].name
-    simulated = qpos_to_motion(ragdoll, np.asarray(sim_q, np.float64), fps, name=f"{name}_simulated")
-    reference = qpos_to_motion(ragdoll, np.asarray(ref_q, np.float64), fps, name=f"{name}_reference")
+    return jax.jit(episode)
+
+
+def play_result(ragdoll: Ragdoll, sim_q: np.ndarray, ref_q: np.ndarray, failed: np.ndarray, fps: float, name: str) -> PlayResult:
+    """A `PlayResult` from an episode's qpos [T, nq] (simulated, reference) and failure flags [T]."""
+    sim_q, ref_q = np.asarray(sim_q, np.float64), np.asarray(ref_q, np.float64)
+    simulated = qpos_to_motion(ragdoll, sim_q, fps, name=f"{name}_simulated")
+    reference = qpos_to_motion(ragdoll, ref_q, fps, name=f"{name}_reference")
     mapped = ragdoll.joint_body >= 0
     sim_pos, _ = motion_fk(ragdoll.rig, simulated)
     ref_pos, _ = motion_fk(ragdoll.rig, reference)
     error = np.linalg.norm(sim_pos[:, mapped] - ref_pos[:, mapped], axis=-1).mean(axis=-1)
     fails = np.nonzero(np.asarray(failed) > 0)[0]
     failed_at = int(fails[0]) if len(fails) else None
-    return PlayResult(
-        ragdoll.rig, simulated, reference, error, failed_at, ragdoll, np.asarray(sim_q, np.float64), np.asarray(ref_q, np.float64)
-    )
+    return PlayResult(ragdoll.rig, simulated, reference, error, failed_at, ragdoll, sim_q, ref_q)

@@ -2,9 +2,10 @@
 labelled or overlaid in two colours, on a lit checker floor, each camera following its root, the
 tracking error and a fall marked on every frame; drawn with MuJoCo's offscreen renderer.
 
-It needs an OpenGL backend for offscreen rendering, chosen by MuJoCo's `MUJOCO_GL`: "egl"
-(a GPU driver's or Mesa's libEGL: the default here when no display is set), "osmesa" (Mesa's
-software libOSMesa), or "glfw" (a desktop with a display). Without one it stops with that advice.
+It needs an OpenGL backend for offscreen rendering, chosen by MuJoCo's `MUJOCO_GL`: "egl" (a GPU
+driver's or Mesa's libEGL; `import physanim_jax` makes it the default on Linux without a
+display), "osmesa" (Mesa's libOSMesa), or "glfw" (a desktop with a display). Without one it
+stops with that advice.
 """
 
 from __future__ import annotations
@@ -15,15 +16,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # importing play imports mujoco, which must wait for choose_gl
+if TYPE_CHECKING:
     from physanim_jax.retarget.play import PlayResult
-
-
-def choose_gl() -> None:
-    """Default `MUJOCO_GL` to "egl" on a machine without a display. MuJoCo reads it once, when
-    `mujoco` is first imported, so call this before anything imports it."""
-    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-        os.environ["MUJOCO_GL"] = "egl"
 
 
 def _renderer(model, width: int, height: int):

@@ -135,6 +135,11 @@ class ExperimentConfig:
     frames per clip (`eval/*` metrics, see `train.evaluate`); 0: no evaluation."""
     eval_horizon_seconds: float = 10.0
     """Episode length of those evaluations."""
+    render_seconds: float = 2.0
+    """With TensorBoard on, also render this many seconds of the first clip from its first frame
+    with the policy at each checkpoint, as a strip of frames (`eval/render`: reference left,
+    simulation right); 0: none. Needs offscreen OpenGL; without it the run says so once in
+    engine.log and goes on."""
     log_every: int = 1
     """Write metrics every this many iterations."""
     resume: bool = True

@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from physanim_jax.assets import DEFAULT_CHARACTER
 from physanim_jax.character import Character
@@ -124,6 +126,7 @@ def train(
     start = int(state.iteration)
     budget = math.inf if exp.time_budget_minutes is None else 60.0 * exp.time_budget_minutes
     evaluate = make_checkpoint_evaluation(env, trainer.networks, exp) if lead else None
+    render = make_checkpoint_render(env, trainer.networks, exp) if lead and exp.tensorboard else None
 
     metrics: dict = {}
     try:
@@ -152,6 +155,12 @@ def train(
                     metrics |= flat_metrics(progress_item["evaluation"])
                 if (it + 1) % exp.log_every == 0 or done:
                     log.log(steps, metrics)
+                if checkpoint and render is not None:
+                    try:
+                        log.image(steps, "eval/render", render(state))
+                    except RuntimeError as e:  # no offscreen OpenGL here: said once, then no more renders
+                        engine.note(f"checkpoint renders are off: {e}")
+                        render = None
                 if checkpoint:
                     ckpt.save(steps, state, config_dict, character, progress_item)
                 progress.update(batch, metrics)
@@ -176,3 +185,32 @@ def make_checkpoint_evaluation(env: DReConEnv, networks, exp) -> Callable[[Train
     evaluate = make_tracking_evaluator(env, EvalConfig(starts=exp.eval_starts, horizon_seconds=exp.eval_horizon_seconds))
     act = policy_actor(networks)
     return lambda state: evaluate(act, (state.params, state.normalizer), seed=exp.seed)
+
+
+RENDER_FRAMES = 6
+"""Frames in a checkpoint's render strip (evenly spaced over `render_seconds`)."""
+
+
+def make_checkpoint_render(env: DReConEnv, networks, exp) -> Callable[[TrainState], np.ndarray] | None:
+    """`render(state) -> image [RENDER_FRAMES * 120, 320, 3] uint8`: the policy from the first
+    clip's first frame for `exp.render_seconds`, a column of frames (reference left, simulation
+    right) for TensorBoard; None when `render_seconds` is 0. Raises RuntimeError without
+    offscreen OpenGL. The episode is compiled once."""
+    if exp.render_seconds <= 0:
+        return None
+    from physanim_jax.kinematic.clips import PlaybackState
+    from physanim_jax.retarget.play import make_episode, play_result
+    from physanim_jax.retarget.render import render_frames
+
+    dt = env.control_dt
+    steps = max(int(round(exp.render_seconds / dt)), 1)
+    episode = make_episode(env, networks, steps)
+    start = PlaybackState(jnp.int32(0), jnp.int32(0), jnp.zeros(3, jnp.float32))
+    pick = np.linspace(0, steps, RENDER_FRAMES).round().astype(int)
+
+    def render(state: TrainState) -> np.ndarray:
+        sim, ref, failed = jax.device_get(episode(state.params, state.normalizer, start, jax.random.key(exp.seed), None))
+        result = play_result(env.ragdoll, sim, ref, failed, 1.0 / dt, env.clip_names[0])
+        return np.concatenate(list(render_frames(result, 160, 120)[pick]), axis=0)
+
+    return render

@@ -169,6 +169,12 @@ class MetricsLogger:
                     self._writer.add_scalar(k, v, global_step=step)
             self._writer.flush()
 
+    def image(self, step: int, tag: str, image: Any) -> None:
+        """An RGB image [H, W, 3] uint8 into TensorBoard (nothing without it)."""
+        if self._writer is not None and self.enabled:
+            self._writer.add_image(tag, image, global_step=int(step), dataformats="HWC")
+            self._writer.flush()
+
     def _csv_cells(self, row: Mapping[str, Any]) -> list[str]:
         def cell(v: Any) -> str:
             return "" if v is None or not math.isfinite(v) else repr(v)
@@ -266,6 +272,10 @@ class EngineLog:
         self.count = 0
         self._lock = threading.Lock()
         self._previous = None
+
+    def note(self, message: str) -> None:
+        """One line of our own in the log (counted like MuJoCo's warnings)."""
+        self._write(message)
 
     def _write(self, message: str) -> None:
         with self._lock:

@@ -1,0 +1,62 @@
+"""The render a run adds to TensorBoard at each checkpoint (`experiment.render_seconds`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import struct
+
+import numpy as np
+import pytest
+
+from physanim_jax.checkpoints.policy import load_policy
+from physanim_jax.env.drecon import DReConEnv
+from physanim_jax.train.config import ExperimentConfig
+from physanim_jax.train.loop import RENDER_FRAMES, make_checkpoint_render
+from physanim_jax.train.metrics import MetricsLogger
+
+
+def tensorboard_images(folder) -> dict:
+    """{tag: PNG bytes} of every image summary in a folder's event files (TFRecord framing:
+    length, its CRC, the Event proto, its CRC)."""
+    from tensorboardX.proto import event_pb2
+
+    images = {}
+    for path in folder.rglob("events.out.tfevents.*"):
+        data = path.read_bytes()
+        at = 0
+        while at < len(data):
+            (length,) = struct.unpack("<Q", data[at : at + 8])
+            event = event_pb2.Event.FromString(data[at + 12 : at + 12 + length])
+            at += 16 + length
+            for value in event.summary.value:
+                if value.HasField("image"):
+                    images[value.tag] = value.image.encoded_image_string
+    return images
+
+
+def test_a_checkpoint_render_reaches_tensorboard(trained_run, tmp_path):
+    from PIL import Image
+
+    policy = load_policy(trained_run)
+    env = DReConEnv(policy.ragdoll, policy.motions, policy.config.env)
+    render = make_checkpoint_render(env, policy.networks, ExperimentConfig(render_seconds=0.5))
+    state = type("State", (), {"params": policy.params, "normalizer": policy.normalizer})
+    try:
+        image = render(state)
+    except RuntimeError as e:
+        pytest.skip(f"no offscreen OpenGL here: {e}")
+    assert image.shape == (RENDER_FRAMES * 120, 320, 3) and image.dtype == np.uint8
+    # Both panels of every frame drew something besides the sky: the floor and a ragdoll.
+    for row in range(RENDER_FRAMES):
+        for left in (0, 160):
+            panel = image[row * 120 + 60 : (row + 1) * 120, left : left + 160].reshape(-1, 3).astype(int)
+            assert panel.std(0).max() > 20
+    with MetricsLogger(tmp_path, tensorboard=True) as log:
+        log.image(256, "eval/render", image)
+    png = tensorboard_images(tmp_path)["eval/render"]
+    assert Image.open(io.BytesIO(png)).size == (320, RENDER_FRAMES * 120)
+
+
+def test_no_render_when_off():
+    assert make_checkpoint_render(None, None, dataclasses.replace(ExperimentConfig(), render_seconds=0.0)) is None
