@@ -11,6 +11,7 @@ stops with that advice.
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -186,12 +187,15 @@ def write_video(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
     frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
     tmp = out.with_name(f".{out.name}.partial.mp4")
     try:
-        writer = imageio_ffmpeg.write_frames(str(tmp), (w + w % 2, h + h % 2), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
-                                             macro_block_size=1, ffmpeg_log_level="error")  # fmt: skip
-        writer.send(None)
-        for frame in frames:
-            writer.send(np.ascontiguousarray(frame))
-        writer.close()
+        with warnings.catch_warnings():
+            # Starting ffmpeg forks; JAX warns about any fork, but the child execs ffmpeg at once.
+            warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+            writer = imageio_ffmpeg.write_frames(str(tmp), (w + w % 2, h + h % 2), fps=fps, codec="libx264", pix_fmt_out="yuv420p",
+                                                 macro_block_size=1, ffmpeg_log_level="error")  # fmt: skip
+            writer.send(None)
+            for frame in frames:
+                writer.send(np.ascontiguousarray(frame))
+            writer.close()
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import struct
 
 import numpy as np
 import pytest
@@ -14,25 +13,12 @@ from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.train.config import ExperimentConfig
 from physanim_jax.train.loop import RENDER_FRAMES, make_checkpoint_render
 from physanim_jax.train.metrics import MetricsLogger
+from test_metrics import tensorboard_events
 
 
-def tensorboard_images(folder) -> dict:
-    """{tag: PNG bytes} of every image summary in a folder's event files (TFRecord framing:
-    length, its CRC, the Event proto, its CRC)."""
-    from tensorboardX.proto import event_pb2
-
-    images = {}
-    for path in folder.rglob("events.out.tfevents.*"):
-        data = path.read_bytes()
-        at = 0
-        while at < len(data):
-            (length,) = struct.unpack("<Q", data[at : at + 8])
-            event = event_pb2.Event.FromString(data[at + 12 : at + 12 + length])
-            at += 16 + length
-            for value in event.summary.value:
-                if value.HasField("image"):
-                    images[value.tag] = value.image.encoded_image_string
-    return images
+def tensorboard_images(run_dir) -> dict:
+    """{tag: PNG bytes} of every image summary under run_dir/tensorboard."""
+    return {v.tag: v.image.encoded_image_string for e in tensorboard_events(run_dir) for v in e.summary.value if v.HasField("image")}
 
 
 def test_a_checkpoint_render_reaches_tensorboard(trained_run, tmp_path):
