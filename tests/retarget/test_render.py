@@ -37,6 +37,7 @@ def test_render_writes_labelled_panels_on_a_floor(trained_run, tmp_path):
     assert ((ref[:, 2] - ref[:, 0]) > 80).sum() > 50 and ((sim[:, 0] - sim[:, 2]) > 80).sum() > 50
 
 
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # reading back starts ffmpeg from this JAX process
 def test_gif_and_mp4_hold_the_same_frames(tmp_path):
     import imageio_ffmpeg
     from PIL import Image
