@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -96,11 +97,12 @@ def _rgb(rgba) -> tuple[int, int, int]:
     return tuple(int(round(255 * c)) for c in rgba[:3])
 
 
-def render_frames(result: PlayResult, width: int = 320, height: int = 320, overlay: bool = False) -> np.ndarray:
+def render_frames(result: PlayResult, width: int = 320, height: int = 320, overlay: bool = False, frames: Sequence[int] | None = None) -> np.ndarray:
     """[T, height, W, 3] uint8 frames of a play result: the reference ragdoll (blue) and the
     simulated one (orange), side by side (W = 2 width, each panel labelled, its camera following
     its own root) or overlaid in one panel (W = width, the camera following the simulated root);
-    each frame shows the tracking error, and "fell" from the frame the episode would have ended."""
+    each frame shows the tracking error, and "fell" from the frame the episode would have ended.
+    `frames`: only these frame indices (default: all)."""
     import mujoco
     from PIL import Image
 
@@ -115,7 +117,8 @@ def render_frames(result: PlayResult, width: int = 320, height: int = 320, overl
     camera.distance, camera.azimuth, camera.elevation = 3.0, 90.0, -15.0
     panels = 1 if overlay else 2
     font = _font(max(9, height // 18))
-    frames = np.empty((len(result.simulated_qpos), height, panels * width, 3), np.uint8)
+    indices = range(len(result.simulated_qpos)) if frames is None else list(frames)
+    out = np.empty((len(indices), height, panels * width, 3), np.uint8)
 
     def colour(rgba, alpha=1.0):
         model.geom_rgba[body_geoms] = (*rgba[:3], alpha)
@@ -128,7 +131,8 @@ def render_frames(result: PlayResult, width: int = 320, height: int = 320, overl
         renderer.update_scene(data, camera)
 
     try:
-        for t, (ref, sim) in enumerate(zip(result.reference_qpos, result.simulated_qpos, strict=True)):
+        for i, t in enumerate(indices):
+            ref, sim = result.reference_qpos[t], result.simulated_qpos[t]
             if overlay:
                 draw(sim, SIMULATED_RGBA, sim)
                 other.qpos[:] = ref
@@ -153,10 +157,10 @@ def render_frames(result: PlayResult, width: int = 320, height: int = 320, overl
             _label(image, status, (margin, height - margin - font.size - 2), (235, 235, 235), font)
             if result.failed_at is not None and t >= result.failed_at:
                 _label(image, "fell", (panels * width - margin - 3 * font.size, height - margin - font.size - 2), (240, 70, 60), font)
-            frames[t] = np.asarray(image)
+            out[i] = np.asarray(image)
     finally:
         renderer.close()
-    return frames
+    return out
 
 
 def check_video(out: str | os.PathLike) -> Path:

@@ -211,6 +211,6 @@ def make_checkpoint_render(env: DReConEnv, networks, exp) -> Callable[[TrainStat
     def render(state: TrainState) -> np.ndarray:
         sim, ref, failed = jax.device_get(episode(state.params, state.normalizer, start, jax.random.key(exp.seed), None))
         result = play_result(env.ragdoll, sim, ref, failed, 1.0 / dt, env.clip_names[0])
-        return np.concatenate(list(render_frames(result, 160, 120)[pick]), axis=0)
+        return np.concatenate(list(render_frames(result, 160, 120, frames=pick)), axis=0)
 
     return render
