@@ -72,6 +72,10 @@ class MatchingConfig:
     end_margin: float = 1.0 / 3.0
     """Non-cyclic clips: frames this close to the end are never candidates."""
     inertialization_halflife: float = 0.1
+    root_velocity_halflife: float = 0.5
+    """Halflife of the exponential decay of a transition's root horizontal velocity offset; the
+    distance it adds is kept. A run-to-walk switch then brakes over about a second instead of
+    the pose spring's 0.1 s, which a simulated character cannot follow."""
     trajectory_halflife: float = 0.27
     """Halflife of the velocity and facing springs of the desired trajectory."""
     command_interval: tuple[float, float] = (1.5, 5.0)
@@ -425,9 +429,10 @@ def _command_steps(db: MotionDatabase, key: jax.Array) -> jax.Array:
 
 
 def matching_start(db: MotionDatabase, playback: PlaybackState, key: jax.Array) -> MatchingState:
-    """A state playing `playback`, no offsets, the desired trajectory moving as the clip does
-    there, a random command; `key` seeds the random joystick. The first step searches."""
-    key, key_command, key_timer = jax.random.split(key, 3)
+    """A state playing `playback`, no offsets, the desired trajectory and the command moving as
+    the clip does there (so the first search keeps to it); `key` seeds the random joystick,
+    whose first new command comes after a random interval."""
+    key, key_timer = jax.random.split(key)
     here = character_frame(db, playback)
     rate = db.frame_velocity[playback.clip, playback.frame]
     c, s = jnp.cos(playback.offset[2]), jnp.sin(playback.offset[2])
@@ -437,7 +442,7 @@ def matching_start(db: MotionDatabase, playback: PlaybackState, key: jax.Array) 
         playback=playback,
         offsets=PoseOffsets(jnp.zeros(nv, jnp.float32), jnp.zeros(nv, jnp.float32)),
         trajectory=Trajectory(velocity, jnp.zeros(2, jnp.float32), here[2], rate[2]),
-        command=random_command(key_command, db.config.speed_range),
+        command=command(jnp.arctan2(velocity[1], velocity[0]), jnp.linalg.norm(velocity)),
         timer=_command_steps(db, key_timer),
         since_search=jnp.int32(db.search_every),
         key=key,
@@ -499,6 +504,13 @@ def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None 
     offsets = jax.tree.map(lambda a, b: jnp.where(wrapped, a, b), seam, offsets)
 
     x, v = decay(offsets.x, offsets.v, cfg.inertialization_halflife, dt)
+    # The spring would also pull the root back onto the new clip's path (braking below the new
+    # clip's speed, then catching up); instead the root keeps the distance and only its
+    # velocity offset fades.
+    rate = np.log(2.0) / cfg.root_velocity_halflife
+    keep = np.exp(-rate * dt)
+    x = x.at[:2].set(offsets.x[:2] + offsets.v[:2] * ((1.0 - keep) / rate))
+    v = v.at[:2].set(offsets.v[:2] * keep)
     return state._replace(
         playback=nxt,
         offsets=PoseOffsets(x, v),

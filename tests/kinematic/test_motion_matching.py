@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from physanim_jax.kinematic import make_clip_library, playback_pose, playback_step
+from physanim_jax.kinematic import PlaybackState, make_clip_library, playback_pose, playback_step
 from physanim_jax.kinematic.joystick import Trajectory, command, predict, spring_velocity, trajectory_step
 from physanim_jax.kinematic.motion_matching import (
     MatchingConfig,
@@ -13,6 +13,7 @@ from physanim_jax.kinematic.motion_matching import (
     make_motion_matching,
     matching_pose,
     matching_reset,
+    matching_start,
     matching_step,
     search,
 )
@@ -142,6 +143,7 @@ def test_1024_envs_step_under_jit(setup):
     step = jax.jit(jax.vmap(ctrl.step))
     observe = jax.jit(jax.vmap(lambda s: (ctrl.pose(s), ctrl.desired_velocity(s), ctrl.flags(s), ctrl.done(s))))
     states = reset(jax.random.split(jax.random.key(5), 1024))
+    assert len(np.unique(np.asarray(states.playback.clip))) == len(CLIPS)  # resets draw every clip
     for _ in range(4):
         states = step(states)
     assert step._cache_size() == 1  # no recompilation from the second call on
@@ -150,7 +152,6 @@ def test_1024_envs_step_under_jit(setup):
     assert velocity.shape == (1024, 2) and flags.shape == (1024, 2) and done.shape == (1024,)
     assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all()) and not bool(done.any())
     np.testing.assert_allclose(jnp.linalg.norm(qpos[:, 3:7], axis=-1), 1.0, atol=1e-5)
-    assert len(np.unique(np.asarray(states.playback.clip))) == len(CLIPS)
 
 
 def test_deterministic_under_a_fixed_key(setup):
@@ -187,3 +188,36 @@ def test_a_new_explicit_command_searches_at_once(setup):
     assert int(state.since_search) == 1
     state = step(state, command(0.0, 3.0, local=True))
     assert int(state.since_search) == 0
+
+
+def test_a_start_keeps_to_its_clip_until_the_joystick_moves(setup):
+    _, library, db = setup
+    run, walk, walker = (CLIPS.index(c) for c in ("humanoid3d_run", "humanoid3d_walk", "walker_walk_forward"))
+    step = jax.jit(lambda s: matching_step(db, s))
+    for clip, kind in ((run, {run}), (walk, {walk, walker})):  # the two straight walks are alike
+        state = matching_start(db, PlaybackState(jnp.int32(clip), jnp.int32(5), jnp.zeros(3, jnp.float32)), jax.random.key(1))
+        speed = np.linalg.norm(np.asarray(library.qvel[clip, : int(library.num_frames[clip]), :2]), axis=-1).mean()
+        assert abs(float(state.command.speed) - speed) < 0.25 * speed  # the command is the clip's own motion
+        for _ in range(int(state.timer) - 1):  # up to the random joystick's first new command
+            state = step(state)
+            assert int(state.playback.clip) in kind, CLIPS[clip]
+
+
+def test_a_run_to_walk_transition_brakes_gradually(setup):
+    _, library, db = setup
+    run = CLIPS.index("humanoid3d_run")
+    step = jax.jit(lambda s, c: matching_step(db, s, c))
+    state = matching_start(db, PlaybackState(jnp.int32(run), jnp.int32(0), jnp.zeros(3, jnp.float32)), jax.random.key(2))
+    velocity = []
+    for _ in range(90):  # 3 s of "walk on": run speed -> walk speed
+        state = step(state, command(0.0, 1.0, local=True))
+        velocity.append(np.asarray(matching_pose(db, state)[1][:2]))
+    assert int(state.playback.clip) != run
+    # The root's velocity averaged over a stride (0.4 s) changes by at most 5 m/s^2 and never
+    # drops below walking pace: the pose spring alone braked 3.5 -> 0.3 m/s within 0.1 s.
+    window = 12
+    mean = np.stack([np.convolve(v, np.ones(window) / window, "valid") for v in np.transpose(velocity)], -1)
+    braking = np.linalg.norm(mean[6:] - mean[:-6], axis=-1) / (6 * DT)
+    speed = np.linalg.norm(velocity, axis=-1)
+    assert braking.max() < 5.0 and speed.min() > 0.5, (braking.max(), speed.min())
+    assert np.linalg.norm(mean[-1]) < 1.5  # and it does reach a walk
