@@ -1,6 +1,7 @@
 """`Character`: what a trained controller is for, stored with every checkpoint and read by
 export, play, render and evaluate with no other file: the source rig and its clips, the
-ragdoll's MJCF, the observation and action layouts, and the control timing.
+ragdoll's MJCF, the observation and action layouts, the control timing, and the state machine
+when the kinematic controller is one.
 
 One save / load / validate path: `Character.of(env)` when training starts, `to_dict()` into the
 checkpoint's "character" item, `Character.from_dict(d, where)` (every problem a one-line
@@ -31,7 +32,8 @@ class Character:
     """rig: the source rig; motions: its clips the policy was trained on; ragdoll_xml: the
     ragdoll's MJCF as built; observation_layout: the observation vector's named slices (rows of
     name, start, size, body, frame...); action_names: one hinge per action; control_dt: seconds
-    per policy step."""
+    per policy step; state_machine: the state machine's YAML data as trained (None for the
+    other controllers; absent from checkpoints written before it was stored)."""
 
     rig: Rig
     motions: tuple[Motion, ...]
@@ -39,6 +41,7 @@ class Character:
     observation_layout: tuple[dict, ...]
     action_names: tuple[str, ...]
     control_dt: float
+    state_machine: dict | None = None
 
     @property
     def observation_size(self) -> int:
@@ -58,6 +61,7 @@ class Character:
             observation_layout=tuple(env.observation_layout),
             action_names=tuple(env.ragdoll.hinge_names),
             control_dt=float(env.control_dt),
+            state_machine=env.state_machine,
         )
 
     def to_dict(self) -> dict:
@@ -72,6 +76,7 @@ class Character:
             "observation_layout": [dict(row) for row in self.observation_layout],
             "action_names": list(self.action_names),
             "control_dt": self.control_dt,
+            "state_machine": self.state_machine,
         }
 
     @classmethod
@@ -94,10 +99,13 @@ class Character:
                 observation_layout=layout,
                 action_names=tuple(str(n) for n in d["action_names"]),
                 control_dt=float(d["control_dt"]),
+                state_machine=d.get("state_machine"),
             )
             sizes_agree = character.observation_size == d["observation_size"] and character.action_size == d["action_size"]
         except Exception as e:  # any malformed field: KeyError, TypeError, ValueError...
             raise CheckpointError(where, f"its stored character is malformed ({type(e).__name__}: {e})") from e
+        if character.state_machine is not None and not isinstance(character.state_machine, dict):
+            raise CheckpointError(where, "its stored state machine is not a JSON object")
         if not sizes_agree:
             raise CheckpointError(where, "its observation layout or action names do not match its sizes")
         if not character.motions:

@@ -123,7 +123,6 @@ def _view(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from physanim_jax.env.drecon import DReConEnv
     from physanim_jax.checkpoints.policy import load_policy
     from physanim_jax.io import atomic_write_text
     from physanim_jax.retarget.play import load_motions_for
@@ -133,7 +132,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=args.push)
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
-    env = DReConEnv(policy.ragdoll, motions, policy.config.env)
+    env = policy.make_env(motions)
     joystick = None
     if args.joystick:
         from physanim_jax.kinematic.joystick import load_joystick

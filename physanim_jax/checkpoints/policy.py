@@ -35,6 +35,14 @@ class LoadedPolicy(NamedTuple):
         """The clips the policy was trained on."""
         return list(self.character.motions)
 
+    def make_env(self, motions=None):
+        """The DReCon env it was trained in (its ragdoll, config and stored state machine) on
+        `motions` (default: its own clips)."""
+        from physanim_jax.env.drecon import DReConEnv
+
+        motions = list(motions) if motions else self.motions
+        return DReConEnv(self.ragdoll, motions, self.config.env, state_machine=self.character.state_machine)
+
 
 def open_checkpoints(path: str | os.PathLike) -> tuple[Checkpointer, int | None]:
     """A run folder, its `checkpoints/` folder, or one step folder inside it -> (checkpointer, step or None for the latest)."""

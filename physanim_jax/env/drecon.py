@@ -14,7 +14,7 @@ shape of MuJoCo Playground's `MjxEnv`; batch with `jax.vmap`, auto-reset with
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import jax
@@ -30,7 +30,7 @@ from physanim_jax.env.physics import make_physics
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library
-from physanim_jax.kinematic.controllers import make_controller
+from physanim_jax.kinematic.controllers import make_controller, state_machine_of
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
@@ -62,8 +62,11 @@ class DReConEnv:
         motions: Sequence[Motion],
         config: EnvConfig = EnvConfig(),
         controller: Callable[[ClipLibrary], KinematicController] | None = None,
+        state_machine: Mapping | None = None,
     ):
-        """`controller(library)` overrides the kinematic controller `config.kinematic` names."""
+        """`controller(library)` overrides the kinematic controller `config.kinematic` names.
+        `state_machine`: the machine's data as a run stored it (`Character.state_machine`);
+        None reads `config.state_machine`'s file when the controller is a state machine."""
         self.ragdoll = ragdoll
         self.config = config
         self.model = ragdoll.model
@@ -73,12 +76,15 @@ class DReConEnv:
         """Seconds per control (policy) step."""
         self.library = make_clip_library(ragdoll, motions, self.control_dt, ground=config.ground_reference)
         self.clip_names = tuple(m.name for m in motions)
+        self.state_machine = state_machine_of(config) if state_machine is None else dict(state_machine)
+        """The state machine's data (None unless `config.kinematic` is "state_machine")."""
         if controller is None:
-            self.controller = make_controller(config.kinematic, self.library, ragdoll, self.clip_names, config.state_machine)
+            self.controller = make_controller(config.kinematic, self.library, ragdoll, self.clip_names, self.state_machine)
         else:
             self.controller = controller(self.library)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
-        self.reference = make_reference_table(self.model, self.tables, self.library)
+        # Only controllers that play clip frames as they are read the per-frame table.
+        self.reference = None if self.controller.clip_frame is None else make_reference_table(self.model, self.tables, self.library)
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])

@@ -6,8 +6,9 @@ and flags mean. The env builds from this table; the sidecar and the docs read it
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from physanim_jax.assets import ASSETS
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, make_clip_playback
@@ -18,14 +19,15 @@ DEFAULT_STATE_MACHINE = ASSETS / "state_machines" / "deepmimic_locomotion.yaml"
 
 @dataclasses.dataclass(frozen=True)
 class ControllerKind:
-    """One controller: `make(library, ragdoll, clip_names, state_machine_path)` builds it;
-    `inputs(state_machine_path)` lists its inputs as {"name", "meaning"} (cheap: nothing is
-    built); `desired_velocity` and `flags` say what the observation's two controller terms hold."""
+    """One controller: `make(library, ragdoll, clip_names, state_machine)` builds it;
+    `inputs(state_machine)` lists its inputs as {"name", "meaning"} (cheap: nothing is built);
+    `desired_velocity` and `flags` say what the observation's two controller terms hold.
+    `state_machine` is the machine's YAML data (`read_state_machine`), None for the others."""
 
     name: str
     summary: str
     make: Callable[..., KinematicController]
-    inputs: Callable[[str], list[dict]]
+    inputs: Callable[[Mapping | None], list[dict]]
     desired_velocity: str
     flags: str
 
@@ -35,27 +37,49 @@ def state_machine_path(path: str | os.PathLike) -> str:
     return os.fspath(path) if os.fspath(path) else os.fspath(DEFAULT_STATE_MACHINE)
 
 
-def _make_playback(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: str) -> KinematicController:
+def read_state_machine(path: str | os.PathLike) -> dict:
+    """The state machine YAML file at `path` (the bundled default when empty) as data, checked
+    (`StateMachineError`, one line naming the file). Runs store this data, not the path, so
+    play, evaluate and export do not depend on the file staying where it was."""
+    from physanim_jax.kinematic.state_machine import StateMachineError, parse_state_machine_config, read_state_machine_yaml
+
+    source = state_machine_path(path)
+    data = read_state_machine_yaml(source)
+    parse_state_machine_config(data, source)
+    try:  # checkpoints and sidecars store it as JSON
+        return json.loads(json.dumps(data))
+    except (TypeError, ValueError) as e:
+        raise StateMachineError(f"{source}: holds a value JSON cannot store ({e})") from None
+
+
+def state_machine_of(config) -> dict | None:
+    """The state machine data an `EnvConfig` trains on: its file read when `kinematic` is
+    "state_machine", else None."""
+    return read_state_machine(config.state_machine) if config.kinematic == "state_machine" else None
+
+
+def _make_playback(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None) -> KinematicController:
     return make_clip_playback(library)
 
 
-def _make_state_machine(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: str) -> KinematicController:
-    from physanim_jax.kinematic.state_machine import load_state_machine, make_state_machine
+def _make_state_machine(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None) -> KinematicController:
+    from physanim_jax.kinematic.state_machine import compile_state_machine, make_state_machine, parse_state_machine_config
 
-    compiled = load_state_machine(state_machine_path(machine), clip_names, [bool(c) for c in library.cyclic], library.dt)
+    config = parse_state_machine_config(machine, "state machine")
+    compiled = compile_state_machine(config, clip_names, [bool(c) for c in library.cyclic], library.dt)
     return make_state_machine(library, compiled)
 
 
-def _make_motion_matching(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: str) -> KinematicController:
+def _make_motion_matching(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None) -> KinematicController:
     from physanim_jax.kinematic.motion_matching import make_motion_matching
 
     return make_motion_matching(library, ragdoll)
 
 
-def _state_machine_inputs(machine: str) -> list[dict]:
-    from physanim_jax.kinematic.state_machine import load_state_machine_config
+def _state_machine_inputs(machine: Mapping | None) -> list[dict]:
+    from physanim_jax.kinematic.state_machine import parse_state_machine_config
 
-    config = load_state_machine_config(state_machine_path(machine))
+    config = parse_state_machine_config(machine, "state machine")
     role = {config.speed_input: "the desired speed (m/s)", config.direction_input: "the desired direction (rad, relative to the reference's heading)"}
     out = []
     for x in config.inputs:
@@ -65,7 +89,7 @@ def _state_machine_inputs(machine: str) -> list[dict]:
     return out
 
 
-def _matching_inputs(machine: str) -> list[dict]:
+def _matching_inputs(machine: Mapping | None) -> list[dict]:
     from physanim_jax.kinematic.motion_matching import INPUTS, MatchingConfig
 
     low, high = MatchingConfig().speed_range
@@ -108,8 +132,11 @@ CONTROLLERS = {
 """Every controller `EnvConfig.kinematic` may name."""
 
 
-def make_controller(name: str, library: ClipLibrary, ragdoll, clip_names: Sequence[str], state_machine: str = "") -> KinematicController:
-    """The controller called `name` over `library` (see `CONTROLLERS`)."""
+def make_controller(
+    name: str, library: ClipLibrary, ragdoll, clip_names: Sequence[str], state_machine: Mapping | None = None
+) -> KinematicController:
+    """The controller called `name` over `library` (see `CONTROLLERS`); `state_machine`: the
+    machine's data (`read_state_machine`) for "state_machine"."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown kinematic controller {name!r}; available: {list(CONTROLLERS)}")
     return CONTROLLERS[name].make(library, ragdoll, clip_names, state_machine)

@@ -306,15 +306,20 @@ def parse_state_machine_config(data: Any, source: str = "<memory>") -> StateMach
     )
 
 
-def load_state_machine_config(path: str | os.PathLike) -> StateMachineConfig:
-    """Read a state machine YAML file (errors: `StateMachineError`, one line naming the file)."""
+def read_state_machine_yaml(path: str | os.PathLike) -> Any:
+    """The data of a state machine YAML file, unchecked (a file that cannot be read or parsed:
+    `StateMachineError`, one line naming it)."""
     source = os.fspath(path)
     try:
         with open(source, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
+            return yaml.safe_load(f)
     except (OSError, yaml.YAMLError) as e:
         raise StateMachineError(f"{source}: {' '.join(str(e).split())}") from None
-    return parse_state_machine_config(data, source)
+
+
+def load_state_machine_config(path: str | os.PathLike) -> StateMachineConfig:
+    """Read a state machine YAML file (errors: `StateMachineError`, one line naming the file)."""
+    return parse_state_machine_config(read_state_machine_yaml(path), os.fspath(path))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -73,10 +73,9 @@ def play(
     the clip's end). `joystick`: the kinematic controller's input over time (a `JoystickScript`
     or its file, `load_joystick`); None: its own random input, from a fixed key. No auto-reset:
     after a failure the simulation simply continues (the fall is part of the result)."""
-    config = policy.config
     ragdoll = policy.ragdoll
     motions = list(motions) if motions else policy.motions
-    env = DReConEnv(ragdoll, motions, config.env)
+    env = policy.make_env(motions)
     if not 0 <= clip < len(motions):
         raise ValueError(f"clip {clip} does not exist: there are {len(motions)} clips")
     frames = int(env.library.num_frames[clip])

@@ -52,9 +52,7 @@ def policy(run_dir):
 
 @pytest.fixture(scope="session")
 def env(policy):
-    from physanim_jax.env.drecon import DReConEnv
-
-    return DReConEnv(policy.ragdoll, policy.motions, policy.config.env)
+    return policy.make_env()
 
 
 @pytest.fixture(scope="session")

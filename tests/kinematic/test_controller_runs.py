@@ -77,3 +77,62 @@ def test_the_sidecar_names_the_controller_inputs(run, tmp_path):
     controller = side["reference"]["controller"]
     assert controller["name"] == "motion_matching" and [i["name"] for i in controller["inputs"]] == ["direction", "speed"]
     assert side["observation"]["quantities"]["desired_velocity"] == controller["desired_velocity"]
+
+
+MACHINE = """\
+inputs:
+  - {name: speed, low: 0.8, high: 1.5}
+  - {name: direction, low: -1.0, high: 1.0}
+velocity: {speed: speed, direction: direction}
+machine:
+  entry: walk
+  states:
+    walk: {clip: humanoid3d_walk}
+    turn_left: {clip: walker_turn_left0, loop: false}
+  transitions:
+    - {from: walk, to: turn_left, conditions: ["direction > 0.5"], duration: 0.25}
+    - {from: turn_left, to: walk, exit_time: 0.9, duration: 0.25}
+"""
+
+
+@pytest.fixture(scope="module")
+def machine_run(tmp_path_factory):
+    """One PPO iteration under a state machine read from a YAML file that is deleted afterwards:
+    the run must not need it again."""
+    import yaml
+    from training_runs import tiny_config
+
+    from physanim_jax.train.config import RigSource
+    from physanim_jax.train.loop import train
+
+    folder = tmp_path_factory.mktemp("sm_run")
+    path = folder / "machine.yaml"
+    path.write_text(MACHINE)
+    rig = RigSource(path=str(DATA / "deepmimic/humanoid3d.txt"), motions=tuple(str(DATA / f"deepmimic/motions/{c}.txt") for c in CLIPS))
+    config = tiny_config(iterations=1, checkpoint_every=1)
+    config = dataclasses.replace(config, rig=rig, env=dataclasses.replace(config.env, kinematic="state_machine", state_machine=str(path)))
+    run_dir = train(config, folder / "run").run_dir
+    path.unlink()
+    return run_dir, yaml.safe_load(MACHINE)
+
+
+def test_a_state_machine_run_needs_its_yaml_no_more(machine_run, tmp_path, capsys):
+    import jsonschema
+
+    from physanim_jax.export.policy import export_policy
+    from physanim_jax.export.sidecar import schema
+    from physanim_jax.rig import load
+
+    run, machine = machine_run
+    script = tmp_path / "left.csv"
+    script.write_text("time,speed,direction\n0,1.0,0\n0.5,1.0,0.8\n1.0,,\n")
+    assert main(["play", str(run), "--joystick", str(script), "--out", str(tmp_path / "p.bvh")]) == 0
+    assert load(tmp_path / "p.bvh")[1][0].num_frames == 31
+    assert main(["evaluate", str(run), "--starts", "1", "--horizon", "1", "--out", str(tmp_path / "e.json")]) == 0
+    _, sidecar = export_policy(run, tmp_path / "policy.onnx")
+    side = json.loads(sidecar.read_text())
+    jsonschema.validate(side, schema(), cls=jsonschema.Draft202012Validator)
+    controller = side["reference"]["controller"]
+    assert controller["state_machine"] == machine  # the machine itself, as trained
+    assert [i["name"] for i in controller["inputs"]] == ["speed", "direction"]
+    capsys.readouterr()

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from physanim_jax.checkpoints.policy import load_policy
-from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.train.config import ExperimentConfig
 from physanim_jax.train.loop import RENDER_FRAMES, make_checkpoint_render
 from physanim_jax.train.metrics import MetricsLogger
@@ -25,7 +24,7 @@ def test_a_checkpoint_render_reaches_tensorboard(trained_run, tmp_path):
     from PIL import Image
 
     policy = load_policy(trained_run)
-    env = DReConEnv(policy.ragdoll, policy.motions, policy.config.env)
+    env = policy.make_env()
     render = make_checkpoint_render(env, policy.networks, ExperimentConfig(render_seconds=0.5))
     state = type("State", (), {"params": policy.params, "normalizer": policy.normalizer})
     try:

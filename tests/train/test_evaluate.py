@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from physanim_jax.cli import main
-from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.train.evaluate import EvalConfig, make_tracking_evaluator, push_forces, start_states, zero_actor
 
@@ -27,7 +26,7 @@ def policy(trained_run):
 
 @pytest.fixture(scope="module")
 def env(policy):
-    return DReConEnv(policy.ragdoll, policy.motions, policy.config.env)
+    return policy.make_env()
 
 
 def replay(env):
