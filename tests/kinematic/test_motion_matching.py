@@ -221,3 +221,23 @@ def test_a_run_to_walk_transition_brakes_gradually(setup):
     speed = np.linalg.norm(velocity, axis=-1)
     assert braking.max() < 5.0 and speed.min() > 0.5, (braking.max(), speed.min())
     assert np.linalg.norm(mean[-1]) < 1.5  # and it does reach a walk
+
+
+def test_a_database_on_another_skeleton():
+    """The CMU jumps and turn-around (31 joints, MotionBuilder's conversion): one long take, not a loop."""
+    rig, motions = load(DATA / "bvh/cmu_01_01_jumps_turn.bvh")
+    ragdoll = build_ragdoll(rig, motions)
+    library = make_clip_library(ragdoll, motions, DT)
+    db = build_database(library, ragdoll)
+    frames = int(library.num_frames[0])
+    assert db.features.shape == (1, frames, 27) and len(set(db.feet)) == 2
+    margin = round(db.config.end_margin / DT)
+    assert int(np.asarray(db.candidate).sum()) == frames - margin
+    ctrl = make_motion_matching(library, ragdoll)
+    step = jax.jit(jax.vmap(ctrl.step))
+    states = jax.vmap(ctrl.reset)(jax.random.split(jax.random.key(0), 16))
+    for _ in range(90):
+        states = step(states)
+        assert int(np.asarray(states.playback.frame).max()) <= frames - margin  # searches leave before the end
+    qpos, qvel = jax.vmap(ctrl.pose)(states)
+    assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all())
