@@ -82,6 +82,10 @@ class MatchingConfig:
     """Random joystick: seconds between new commands, uniform in this range."""
     speed_range: tuple[float, float] = (0.8, 3.5)
     """Random joystick: speed (m/s), uniform in this range (our clips walk at ~1, run at ~3.5)."""
+    continuing_bias: float = 2.0
+    """Cost taken off the playing frame's in a search (Unreal's continuing pose cost bias): a
+    jump must win by more than this. Without it two near-identical clips (our two straight
+    walks) trade places more than once a second, each swap a transition."""
     command_tolerance: float = 1e-3
     """An explicit command differing from the last by more than this (rad, m/s) forces a search."""
 
@@ -366,8 +370,8 @@ def search(
     db: MotionDatabase, q: jax.Array, clip: jax.Array, frame: jax.Array, force: jax.Array
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Brute-force nearest neighbour of the query `q` [F] over every candidate frame, frames of
-    the playing clip within `exclude_window` of `frame` left out; the playing frame's own cost
-    seeds the best, so staying wins ties (unless `force`, e.g. at a clip end).
+    the playing clip within `exclude_window` of `frame` left out; the playing frame's own cost,
+    less `continuing_bias`, seeds the best, so staying wins ties (unless `force`, e.g. at a clip end).
     Returns (clip, frame, switched)."""
     cost = jnp.sum(jnp.square(db.features - q), -1)  # [C, T]
     length = cost.shape[1]
@@ -376,7 +380,7 @@ def search(
     near = (jnp.arange(cost.shape[0])[:, None] == clip) & (distance <= db.exclude_window)
     cost = jnp.where(db.candidate & ~near, cost, jnp.inf).ravel()
     best = jnp.argmin(cost)
-    stay = jnp.where(force, jnp.inf, jnp.sum(jnp.square(db.features[clip, frame] - q)))
+    stay = jnp.where(force, jnp.inf, jnp.sum(jnp.square(db.features[clip, frame] - q)) - db.config.continuing_bias)
     switched = cost[best] < stay
     return jnp.where(switched, best // length, clip), jnp.where(switched, best % length, frame), switched
 
