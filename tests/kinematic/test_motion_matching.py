@@ -1,5 +1,7 @@
 """Motion matching: the feature database, search, the joystick's springs, inertialization, batching."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -241,3 +243,18 @@ def test_a_database_on_another_skeleton():
         assert int(np.asarray(states.playback.frame).max()) <= frames - margin  # searches leave before the end
     qpos, qvel = jax.vmap(ctrl.pose)(states)
     assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all())
+
+
+def test_a_steady_walk_stays_on_its_clip(setup):
+    """The two straight walks are near twins: without the continuing bias a search swaps one
+    for the other more than once a second, each swap a transition the ragdoll must follow."""
+    ragdoll, library, db = setup
+    straight = command(0.0, 1.2, local=True)
+    rates = {}
+    for bias in (0.0, db.config.continuing_bias):
+        config = dataclasses.replace(db.config, continuing_bias=bias)
+        clip, jumped = make_rollout(build_database(library, ragdoll, config), 240, 8, scripted=True)(jax.random.key(4), straight)[2:4]
+        walking = np.isin(clip, [CLIPS.index("humanoid3d_walk"), CLIPS.index("walker_walk_forward")])[60:]
+        assert walking.mean() > 0.95  # after the first 2 s
+        rates[bias] = jumped[60:].sum() / (jumped[60:].size * DT)
+    assert rates[0.0] > 1.0 and rates[db.config.continuing_bias] < 0.4, rates
