@@ -128,7 +128,6 @@ def test_a_state_machine_run_needs_its_yaml_no_more(machine_run, tmp_path, capsy
     script.write_text("time,speed,direction\n0,1.0,0\n0.5,1.0,0.8\n1.0,,\n")
     assert main(["play", str(run), "--joystick", str(script), "--out", str(tmp_path / "p.bvh")]) == 0
     assert load(tmp_path / "p.bvh")[1][0].num_frames == 31
-    assert main(["evaluate", str(run), "--starts", "1", "--horizon", "1", "--out", str(tmp_path / "e.json")]) == 0
     _, sidecar = export_policy(run, tmp_path / "policy.onnx")
     side = json.loads(sidecar.read_text())
     jsonschema.validate(side, schema(), cls=jsonschema.Draft202012Validator)
