@@ -18,7 +18,7 @@ from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.motors import MOTORS
 from physanim_jax.export.onnx_policy import GRAPH_IO
 from physanim_jax.kinematic.clips import ClipLibrary, make_clip_library
-from physanim_jax.kinematic.controllers import CONTROLLERS, state_machine_of
+from physanim_jax.kinematic.controllers import CONTROLLERS
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
 from physanim_jax.train.config import PPOConfig
@@ -210,8 +210,6 @@ def make_sidecar(
     # the ones the policy tracked.
     library = make_clip_library(ragdoll, character.motions, control_dt, ground=env.ground_reference)
     controller = CONTROLLERS[env.kinematic]
-    # As trained: checkpoints written before the machine was stored read its file again.
-    machine = character.state_machine if character.state_machine is not None else state_machine_of(env)
     topo = ragdoll.topology
     names = ragdoll.body_names
     graph = GRAPH_IO[flavour]
@@ -301,8 +299,8 @@ def make_sidecar(
             "controller": {
                 "name": controller.name,
                 "summary": controller.summary,
-                "state_machine": machine,
-                "inputs": controller.inputs(machine),
+                "state_machine": character.state_machine,
+                "inputs": controller.inputs(character.state_machine),
                 "desired_velocity": controller.desired_velocity,
                 "flags": controller.flags,
             },

@@ -99,6 +99,14 @@ def decay(x: jax.Array, v: jax.Array, halflife: float, t: float) -> tuple[jax.Ar
     return e * (x + j1 * t), e * (v - j1 * y * t)
 
 
+def fade(x: jax.Array, v: jax.Array, halflife: float, t: float) -> tuple[jax.Array, jax.Array]:
+    """Offsets (x, v) after `t` seconds of a velocity fading exponentially with `halflife`: the
+    distance it covers is added to x and kept (no spring pulls x back)."""
+    rate = np.log(2.0) / halflife
+    keep = np.exp(-rate * t)
+    return x + v * ((1.0 - keep) / rate), v * keep
+
+
 def trajectory_step(traj: Trajectory, goal_velocity, goal_facing, halflife: float, dt: float) -> Trajectory:
     """The spring state one step of `dt` later (the displacement is not kept: the character's
     own root says where it is)."""

@@ -45,7 +45,7 @@ from physanim_jax.kinematic.clips import (
     playback_step,
     yaw_of,
 )
-from physanim_jax.kinematic.joystick import Command, Trajectory, command, decay, goal, predict, random_command, trajectory_step
+from physanim_jax.kinematic.joystick import Command, Trajectory, command, decay, fade, goal, predict, random_command, trajectory_step
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.rig import quat
 
@@ -511,10 +511,8 @@ def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None 
     # The spring would also pull the root back onto the new clip's path (braking below the new
     # clip's speed, then catching up); instead the root keeps the distance and only its
     # velocity offset fades.
-    rate = np.log(2.0) / cfg.root_velocity_halflife
-    keep = np.exp(-rate * dt)
-    x = x.at[:2].set(offsets.x[:2] + offsets.v[:2] * ((1.0 - keep) / rate))
-    v = v.at[:2].set(offsets.v[:2] * keep)
+    root_x, root_v = fade(offsets.x[:2], offsets.v[:2], cfg.root_velocity_halflife, dt)
+    x, v = x.at[:2].set(root_x), v.at[:2].set(root_v)
     return state._replace(
         playback=nxt,
         offsets=PoseOffsets(x, v),
