@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 FORMATS = ("bvh", "usd", "deepmimic", "fbx", "gltf")
 # Formats read by native code (FBX: the ufbx C library and its bindings), whose bugs can crash the
 # process instead of raising: `tests/rig/test_fuzz.py` runs their cases in a child too.

@@ -1,6 +1,8 @@
-"""Where the tests find the public rigs and clips: `../shared/data` beside the project root."""
+"""Where the tests find the public rigs and clips: `tests/data` in the repository (LICENSES.md
+there; the DeepMimic humanoid and clips and the CMU walk are the package's bundled assets,
+linked in), so a fresh clone tests itself."""
 
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-assert DATA.is_dir(), f"test data missing: {DATA} (the shared/ checkout belongs beside the project)"
+DATA = Path(__file__).resolve().parent / "data"
+assert (DATA / "deepmimic" / "humanoid3d.txt").is_file(), f"test data missing: {DATA}"
