@@ -6,7 +6,7 @@ same character, batch and physics backend, all measured in one run.
                                             [--rig RIG --motion CLIP ...]
 
 Default character: the DeepMimic humanoid and its locomotion set (walk, run, walker_walk_forward,
-walker_turn_left0, walker_turn_right0) from ../shared/data. "Search" is one brute-force query per
+walker_turn_left0, walker_turn_right0), bundled with the package. "Search" is one brute-force query per
 env over the whole database (what a due search costs); "controller" is `KinematicController.step`
 under its random input (motion matching searches on schedule, but under vmap every step pays for
 the search: a `cond` becomes a select); "env" is `Batched(AutoReset(DReConEnv)).step`, whose
@@ -22,14 +22,13 @@ import jax
 import jax.numpy as jnp
 from env_throughput import timed
 
+from physanim_jax.assets import DEEPMIMIC_HUMANOID, LOCOMOTION_CLIPS, deepmimic_motion
 from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
 from physanim_jax.kinematic import CONTROLLERS
 from physanim_jax.kinematic.motion_matching import build_database, matching_reset, query, search
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
 
-DEEPMIMIC = Path(__file__).resolve().parents[2] / "shared" / "data" / "deepmimic"
-LOCOMOTION = ("humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0")
 
 
 def main() -> None:
@@ -37,10 +36,10 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=1024)
     parser.add_argument("--steps", type=int, default=20, help="control steps per timed scan")
     parser.add_argument("--physics", default="auto")
-    parser.add_argument("--rig", default=str(DEEPMIMIC / "humanoid3d.txt"))
+    parser.add_argument("--rig", default=str(DEEPMIMIC_HUMANOID))
     parser.add_argument("--motion", action="append", default=[])
     args = parser.parse_args()
-    motions_paths = args.motion or [str(DEEPMIMIC / "motions" / f"{c}.txt") for c in LOCOMOTION]
+    motions_paths = args.motion or [str(deepmimic_motion(c)) for c in LOCOMOTION_CLIPS]
     rig, motions = load(args.rig, motions_paths)
     ragdoll = build_ragdoll(rig, motions)
     n, steps = args.envs, args.steps
@@ -53,7 +52,7 @@ def main() -> None:
     @jax.jit
     def searches(states):
         def one(s):
-            return search(db, query(db, s), s.playback.clip, s.playback.frame, jnp.bool_(False))[1]
+            return search(db, query(db, s), s.playback.clip, s.playback.frame, jnp.bool_(False), s.command.speed)[1]
 
         return jax.vmap(one)(states)
 

@@ -56,8 +56,12 @@ def main() -> None:
     # A fresh env and networks of the same config, to evaluate on identical starts.
     from physanim_jax.train.loop import load_source, make_env
 
+    from physanim_jax.env.config import PerturbationConfig
+
     rig, motions = load_source(config)
-    env = make_env(config, rig, motions)
+    # Evaluated without training's pushes and model randomisation, as `physanim evaluate` is.
+    unperturbed = dataclasses.replace(config.env, perturbation=PerturbationConfig(enabled=False))
+    env = make_env(dataclasses.replace(config, env=unperturbed), rig, motions)
     networks = make_trainer(env, config.ppo, 1).networks
     evaluate = make_evaluator(env, args.eval_envs, args.eval_steps)
     key = jax.random.key(12345)

@@ -9,9 +9,11 @@ import sys
 from pathlib import Path
 
 
-def _ragdoll_config(rig: str | None, motions: list[str], scale: float | None, overrides: list[str]):
+def _ragdoll_config(
+    rig: str | None, motions: list[str], scale: float | None, overrides: list[str], sections: tuple[str, ...] = ("rig", "ragdoll")
+):
     """The `TrainConfig` that `physanim ragdoll RIG --motion CLIP --scale S KEY=VALUE...` names:
-    the flags fill the `rig` section, then each `rig.KEY=VALUE` or `ragdoll.KEY=VALUE` applies on
+    the flags fill the `rig` section, then each `SECTION.KEY=VALUE` of `sections` applies on
     top, typed as `physanim train` types it (the same schema, then `from_dict`). Raises `ValueError`."""
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
@@ -21,8 +23,8 @@ def _ragdoll_config(rig: str | None, motions: list[str], scale: float | None, ov
 
     for item in overrides:
         section, dot, _ = item.partition("=")[0].partition(".")
-        if section not in ("rig", "ragdoll") or not dot:
-            raise ValueError(f"expected rig.KEY=VALUE or ragdoll.KEY=VALUE, got {item!r}")
+        if section not in sections or not dot:
+            raise ValueError(f"expected {' or '.join(f'{s}.KEY=VALUE' for s in sections)}, got {item!r}")
     flags = {"path": rig, "motions": motions or None, "scale": scale}
     base = {"rig": {k: v for k, v in flags.items() if v is not None}}
     try:
@@ -36,18 +38,47 @@ def _ragdoll(args: argparse.Namespace) -> int:
     from physanim_jax.io import atomic_write_text
     from physanim_jax.ragdoll import build_ragdoll
     from physanim_jax.ragdoll.report import format_report
-    from physanim_jax.train.loop import load_source
+    from physanim_jax.train.loop import load_source_symmetry
 
     files = [a for a in args.items if "=" not in a]
     if len(files) > 1:
         raise ValueError(f"one rig file, got {files}")
     config = _ragdoll_config(files[0] if files else None, args.motion, args.scale, [a for a in args.items if "=" in a])
-    rig, motions = load_source(config)
+    rig, motions, symmetry = load_source_symmetry(config)
+    if symmetry is None:
+        symmetry = "none found, clips not mirrored" if config.rig.mirror else "not looked for (rig.mirror=false)"
     ragdoll = build_ragdoll(rig, motions, config.ragdoll)
-    print(format_report(ragdoll, motions, config.env.observation, config.env.observed_bodies))
+    print(format_report(ragdoll, motions, config.env.observation, config.env.observed_bodies, symmetry))
     if args.out:
         atomic_write_text(args.out, ragdoll.xml)
         print(f"\nWrote {args.out}")
+    return 0
+
+
+def _reference(args: argparse.Namespace) -> int:
+    import json
+
+    from physanim_jax.io import atomic_write_text
+    from physanim_jax.retarget.preview import check_preview, preview, write_preview
+    from physanim_jax.train.loop import load_source, make_env
+
+    files = [a for a in args.items if "=" not in a]
+    if len(files) > 1:
+        raise ValueError(f"one rig file, got {files}")
+    overrides = [a for a in args.items if "=" in a]
+    config = _ragdoll_config(files[0] if files else None, args.motion, args.scale, overrides, ("rig", "ragdoll", "env"))
+    if args.out:
+        check_preview(args.out)
+    if args.duration is not None and not 0 < args.duration <= 3600:
+        raise ValueError(f"--duration must be in (0, 3600] seconds, got {args.duration:g}")
+    env = make_env(config, *load_source(config))
+    result = preview(env, joystick=args.joystick, duration=args.duration, episodes=args.episodes, seed=args.seed)
+    print(json.dumps(result.report, indent=1))
+    if args.report:
+        atomic_write_text(args.report, json.dumps(result.report, indent=1) + "\n")
+        print(f"Wrote {args.report}")
+    for path in write_preview(result, args.out) if args.out else []:
+        print(f"Wrote {path}")
     return 0
 
 
@@ -126,10 +157,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     from physanim_jax.checkpoints.policy import load_policy
     from physanim_jax.io import atomic_write_text
     from physanim_jax.retarget.play import load_motions_for
-    from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, policy_actor, zero_actor
+    from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, parse_pushes, policy_actor, zero_actor
     from physanim_jax.train.metrics import EngineLog
 
-    config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=args.push)
+    config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=parse_pushes(args.push))
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
     env = policy.make_env(motions)
@@ -203,6 +234,32 @@ def make_parser() -> argparse.ArgumentParser:
     rd.add_argument("--out", metavar="XML", help="write the MJCF here")
     rd.add_argument("--scale", type=float, help="metres per file unit (rig.scale)")
     rd.set_defaults(func=_ragdoll)
+    rf = sub.add_parser(
+        "reference",
+        help="the kinematic controller alone (no physics, no training): how well it follows its joystick, and its motion on the rig",
+    )
+    rf.add_argument(
+        "items",
+        nargs="*",
+        metavar="RIG|KEY=VALUE",
+        help="RIG as for `physanim ragdoll`; KEY=VALUE: a field of the rig, ragdoll or env section, as `physanim train` takes it "
+        "(e.g. env.kinematic=motion_matching rig.mirror=false env.matching.rate_range=[1,1])",
+    )
+    rf.add_argument("--motion", action="append", default=[], metavar="CLIP", help="extra clip of the same rig (repeatable; required for DeepMimic)")
+    rf.add_argument("--scale", type=float, help="metres per file unit (rig.scale)")
+    _joystick_arg(rf)
+    rf.add_argument("--duration", type=float, help="seconds (default: the joystick script's length, else 30)")
+    rf.add_argument(
+        "--episodes", type=int, help="episodes the figures pool, from random starts after the first (default: 1 with --joystick, else 16)"
+    )
+    rf.add_argument("--seed", type=int, default=0, help="seeds the starts and the controller's random input")
+    rf.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write the first episode's motion: preview.html (the viewer of `physanim view`), .bvh, .usda|.usdc|.usd or .glb|.gltf",
+    )
+    rf.add_argument("--report", metavar="JSON", help="also write the figures here")
+    rf.set_defaults(func=_reference)
     sub.add_parser(
         "train",
         help="train a controller (Hydra: `physanim train [group=option] [key=value] [-m]`; no arguments: the bundled character)",
@@ -254,7 +311,13 @@ def make_parser() -> argparse.ArgumentParser:
     ev.add_argument("--motion", action="append", default=[], metavar="CLIP", help="evaluate on this clip of the same rig (repeatable; default: the checkpoint's clips)")
     ev.add_argument("--starts", type=int, default=16, help="start frames per clip, evenly spaced from its first (default 16)")
     ev.add_argument("--horizon", type=float, default=10.0, metavar="SECONDS", help="episode length; a clip ending sooner is a success (default 10)")
-    ev.add_argument("--push", type=float, default=0.0, metavar="NEWTONS", help="also play each start with horizontal torso pushes of this force, 0.2 s every 2 s")
+    ev.add_argument(
+        "--push",
+        default="0",
+        metavar="NEWTONS[,NEWTONS...]",
+        help="also play each start with horizontal torso pushes of each of these forces (e.g. 100 or 50,100,200,300), 0.2 s every 2 s;"
+        " reports survival and recovery time per force",
+    )
     ev.add_argument("--policy", choices=("trained", "zero"), default="trained", help="the checkpoint's deterministic policy, or zero actions (the baseline)")
     ev.add_argument("--seed", type=int, default=0, help="seeds the push directions and the controller's random input")
     _joystick_arg(ev)
@@ -282,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     # argparse stops filling a positional list at the first option: `ragdoll`'s KEY=VALUE items
     # after `--out XML` come back unrecognised and are its items still.
     args, extra = parser.parse_known_args(argv)
-    if extra and (args.command != "ragdoll" or any(e.startswith("-") for e in extra)):
+    if extra and (args.command not in ("ragdoll", "reference") or any(e.startswith("-") for e in extra)):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if extra:
         args.items += extra

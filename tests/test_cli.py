@@ -14,6 +14,9 @@ def test_ragdoll_default_character_report_and_mjcf(tmp_path, capsys):
     assert main(["ragdoll", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| This ragdoll" in text and "Llobera et al. 2021" in text
+    # The bundled walk and its mirror; the pairs the ragdoll is symmetric over.
+    assert "2 clip(s)" in text and "Symmetry: 12 pairs (LHipJoint/RHipJoint, LeftHip/RightHip," in text
+    assert "plane normal (1, -0.02, 0)" in text
     assert "N_obs = N_dof + N_observed_bodies * 6 * 2 + N_stats = 42 + 6 * 12 + 15 = 129" in text
     assert "N_obs of the 'drecon_pose' observation (the environment's default): 267" in text  # 4 * 42 + 27 + 72
     assert "LeftKnee" in text and "swing1 [" in text

@@ -1,5 +1,7 @@
 """Tiny real training runs shared by the training, export and playback tests: the bundled CMU
-walk on the C physics backend, 16 environments x 8 steps per iteration, 32-unit networks."""
+walk on the C physics backend, 16 environments x 8 steps per iteration, 32-unit networks. The
+walk alone (`rig.mirror` off): what these tests check is per clip, and evaluation and export cost
+per clip; the motion-matching run (tests/kinematic/test_controller_runs.py) trains on mirrors."""
 
 from __future__ import annotations
 
@@ -9,7 +11,8 @@ from pathlib import Path
 import jax
 
 from physanim_jax.env import EnvConfig
-from physanim_jax.train.config import ExperimentConfig, PPOConfig, TrainConfig
+from physanim_jax.env.config import PerturbationConfig
+from physanim_jax.train.config import ExperimentConfig, PPOConfig, RigSource, TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -30,7 +33,11 @@ def tiny_config(iterations: int = 4, checkpoint_every: int = 2, **experiment) ->
         eval_horizon_seconds=experiment.pop("eval_horizon_seconds", 0.5),
         **experiment,
     )
-    return TrainConfig(env=EnvConfig(physics="mujoco", physics_threads=2), ppo=TINY_PPO, experiment=exp)
+    # Unperturbed (`env.perturbation` off): the tests that read these runs' policies were measured
+    # on unperturbed training (the engine runtime's 1e-4 parity with play among them); the
+    # perturbed env's resume is tested on its own (test_checkpoints.py).
+    env = EnvConfig(physics="mujoco", physics_threads=2, perturbation=PerturbationConfig(enabled=False))
+    return TrainConfig(rig=RigSource(mirror=False), env=env, ppo=TINY_PPO, experiment=exp)
 
 
 def tiny_overrides(iterations: int = 2, **experiment) -> list[str]:
@@ -46,7 +53,7 @@ def tiny_overrides(iterations: int = 2, **experiment) -> list[str]:
         f"ppo.value_hidden=[{','.join(map(str, TINY_PPO.value_hidden))}]",
     ]
     experiment = {"total_env_steps": iterations * TINY_PPO.batch_size, "progress": "false", "tensorboard": "false"} | experiment
-    return [*ppo, "env.physics=mujoco", *(f"experiment.{k}={v}" for k, v in experiment.items())]
+    return [*ppo, "rig.mirror=false", "env.physics=mujoco", "env.perturbation.enabled=false", *(f"experiment.{k}={v}" for k, v in experiment.items())]
 
 
 def subprocess_env(**extra: str) -> dict[str, str]:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from physanim_jax.kinematic.config import MatchingConfig
+
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
@@ -29,6 +31,94 @@ class RewardConfig:
     """See `fall_offset`."""
 
 
+@dataclasses.dataclass(frozen=True)
+class PerturbationConfig:
+    """Training's perturbations (DReCon, MuJoCo Playground and ProtoMotions train with them so a
+    policy recovers instead of only replaying): random horizontal pushes, and each episode's
+    friction and body masses drawn around the ragdoll's own. Drawn per environment from its own
+    key (`env.perturbations`), so they are pure, vmapped and reproducible from the seed, on both
+    physics backends. Evaluation (`train.evaluate`) and playback never apply them: they pass
+    their own push (zero or `--push`'s schedule) and simulate the nominal ragdoll."""
+
+    enabled: bool = True
+    """Perturb training episodes. Off: the env steps exactly as before perturbations existed
+    (same states, same keys)."""
+    interval_seconds: tuple[float, float] = (1.0, 3.0)
+    """Seconds from the start of an episode to its first push, and from the end of one push to
+    the start of the next, uniform in this range (ProtoMotions: every 1-3 s): several pushes per
+    episode of the 2-10 s a policy survives early on, with time to recover between them."""
+    duration_seconds: tuple[float, float] = (0.1, 0.3)
+    """How long a push lasts, uniform in this range (rounded to control steps: 3-9 at 30 Hz);
+    evaluation's push lasts 0.2 s, the middle of it."""
+    velocity_change: tuple[float, float] = (0.0, 0.5)
+    """A push's size as the velocity change it gives the whole character, m/s, uniform in this
+    range: force = total mass x velocity change / duration, so the same setting is as hard for a
+    45 kg as for an 80 kg ragdoll. 0.5 m/s is ProtoMotions' and BeyondMimic's largest push (on
+    the 50 kg CMU ragdoll: 250 N for 0.1 s or 83 N for 0.3 s); evaluation's 100 N for 0.2 s
+    there is 0.4 m/s."""
+    torso_probability: float = 0.6
+    """Probability that a push acts on a torso body (root or spine, chosen by mass: where pushes
+    in evaluation and in games land); otherwise it acts on any body, chosen by mass (so a light
+    hand is rarely pushed with a force sized for the whole character)."""
+    friction_scale: tuple[float, float] = (0.8, 1.2)
+    """Each episode scales every geom's friction (the floor's too: MuJoCo takes the larger of a
+    pair's coefficients) by one factor uniform in this range, as Playground's tasks randomise
+    friction; (1, 1): no friction randomisation."""
+    mass_scale: tuple[float, float] = (0.85, 1.15)
+    """Each episode scales each body's mass and inertia (its density) by its own factor uniform
+    in this range (+-15%, within the +-10-20% of Playground and ProtoMotions); (1, 1): none."""
+
+    def __post_init__(self):
+        for name in ("interval_seconds", "duration_seconds", "velocity_change", "friction_scale", "mass_scale"):
+            if len(getattr(self, name)) != 2:
+                raise ValueError(f"env.perturbation.{name} must be a range [low, high], got {list(getattr(self, name))}")
+            lo, hi = getattr(self, name)
+            if not 0.0 <= lo <= hi:
+                raise ValueError(f"env.perturbation.{name} must be a range [low, high] with 0 <= low <= high, got {[lo, hi]}")
+        if self.duration_seconds[0] <= 0 or self.friction_scale[0] <= 0 or self.mass_scale[0] <= 0:
+            raise ValueError("env.perturbation: duration_seconds, friction_scale and mass_scale must be above 0")
+        if not 0.0 <= self.torso_probability <= 1.0:
+            raise ValueError("env.perturbation.torso_probability must be in [0, 1]")
+
+    @property
+    def randomises_model(self) -> bool:
+        """Whether episodes draw their own friction or masses."""
+        return tuple(self.friction_scale) != (1.0, 1.0) or tuple(self.mass_scale) != (1.0, 1.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class FailureStartConfig:
+    """Reference state initialisation weighted by where episodes fail (BeyondMimic's adaptive
+    sampling): each clip's start frames are split into bins; the training state keeps, per
+    (clip, bin), exponentially smoothed counts of the control steps spent there and of the
+    failures there; a reset draws its bin from (1 - uniform_share) x the failure rates (each
+    also lifting the bin before it by `lookback`), normalised, + uniform_share x the uniform
+    start, and its frame uniformly in the bin (`env.starts`). Clip playback only."""
+
+    enabled: bool = False
+    """Off by default: not yet shown to help here (the uniform random start, as DeepMimic's, is
+    what the measured recipe used). Off leaves the uniform start and the whole run bit-identical."""
+    bin_seconds: float = 1.0
+    """Width of a start bin (BeyondMimic: one second of motion), so a 1 s walk cycle is one bin
+    and an 8 s clip eight."""
+    uniform_share: float = 0.3
+    """The uniform part of the mixture (BeyondMimic 0.1, the brief 0.2-0.5): every frame keeps
+    being trained on, and a bin with no failures yet is still visited, so its rate is measured."""
+    smoothing: float = 0.05
+    """Weight of each iteration's counts in the smoothed statistics: they remember about 20
+    iterations (160k steps of the default batch, 20-40 s of training on 2 cores), enough
+    failures per bin to compare, recent enough to follow the policy."""
+    lookback: float = 0.5
+    """A bin's failure rate also weights the bin before it by this (BeyondMimic's kernel): the
+    policy meets a hard moment from its lead-up, not only from inside it."""
+
+    def __post_init__(self):
+        if not self.bin_seconds > 0 or not 0.0 <= self.uniform_share <= 1.0 or not 0.0 < self.smoothing <= 1.0 or self.lookback < 0:
+            raise ValueError(
+                "env.failure_starts needs bin_seconds > 0, uniform_share in [0, 1], smoothing in (0, 1] and lookback >= 0"
+            )
+
+
 PHYSICS_BACKENDS = ("auto", "mujoco", "mjx")
 """The names `EnvConfig.physics` takes; `physics.make_physics` builds each one."""
 
@@ -51,6 +141,9 @@ class EnvConfig:
     """The reference character's controller (`kinematic.controllers.CONTROLLERS`): "playback"
     (the clips as they are), "state_machine" (`state_machine`'s states under a random command)
     or "motion_matching" (a feature database of the clips on a random joystick, as DReCon)."""
+    matching: MatchingConfig = MatchingConfig()
+    """Motion matching's settings (kinematic="motion_matching"): features, search, warping, the
+    random joystick (`kinematic.config.MatchingConfig`)."""
     state_machine: str = ""
     """The state machine's YAML file (kinematic="state_machine"); empty: the bundled DeepMimic
     locomotion machine (`assets/state_machines/deepmimic_locomotion.yaml`)."""
@@ -87,6 +180,11 @@ class EnvConfig:
     """Time limit in control steps (a truncation, not a failure)."""
     observed_bodies: tuple[str, ...] = ()
     """Rig joint names of the observed bodies; empty: the ragdoll's hips, hands, feet and head."""
+    perturbation: PerturbationConfig = PerturbationConfig()
+    """Training's random pushes and friction and mass randomisation (`PerturbationConfig`; on by
+    default, never in evaluation); `env.perturbation.enabled=false` turns them off."""
+    failure_starts: FailureStartConfig = FailureStartConfig()
+    """Episode starts weighted by where the policy fails (`FailureStartConfig`; off by default)."""
 
     def __post_init__(self):
         # The registries (name -> function) import this module, for RewardConfig: imported here,
@@ -111,3 +209,5 @@ class EnvConfig:
             raise ValueError("env.substeps must be >= 1")
         if not 0.0 < self.action_smoothing <= 1.0:
             raise ValueError("action_smoothing (beta) must be in (0, 1]")
+        if self.failure_starts.enabled and self.kinematic != "playback":
+            raise ValueError(f"env.failure_starts needs env.kinematic=playback (it reads the clip frame each step), got {self.kinematic!r}")

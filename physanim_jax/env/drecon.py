@@ -26,8 +26,10 @@ from physanim_jax.env.base import State
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.features import Features, features, make_body_tables, make_reference_table, reference_features
 from physanim_jax.env.observations import OBSERVATIONS
+from physanim_jax.env.perturbations import Perturbations, PerturbationState
 from physanim_jax.env.physics import make_physics
 from physanim_jax.env.rewards import REWARDS, head_distance
+from physanim_jax.env.starts import StartSampler
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library
 from physanim_jax.kinematic.controllers import make_controller, state_machine_of
@@ -39,12 +41,14 @@ class EnvState(State):
     """One environment's state: `base.State`'s fields, whose metrics are `reward/<term>`,
     `termination/<flag>` and `truncation/<flag>`, and physics: the backend's state (an
     `mjx.Data` for "mjx"); reference: the kinematic controller's state; action: the smoothed
-    action y [N_act]; step: control steps since the reset."""
+    action y [N_act]; step: control steps since the reset; perturbation: training's pushes and
+    model factors (`perturbations.PerturbationState`; None when `config.perturbation` is off)."""
 
     physics: Any
     reference: Any
     action: jax.Array
     step: jax.Array
+    perturbation: PerturbationState | None = None
 
 
 def push_body(ragdoll: Ragdoll) -> int:
@@ -79,7 +83,7 @@ class DReConEnv:
         self.state_machine = state_machine_of(config) if state_machine is None else dict(state_machine)
         """The state machine's data (None unless `config.kinematic` is "state_machine")."""
         if controller is None:
-            self.controller = make_controller(config.kinematic, self.library, ragdoll, self.clip_names, self.state_machine)
+            self.controller = make_controller(config.kinematic, self.library, ragdoll, self.clip_names, self.state_machine, config.matching)
         else:
             self.controller = controller(self.library)
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
@@ -88,6 +92,14 @@ class DReConEnv:
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
+        self.perturbations = Perturbations(config.perturbation, ragdoll, self.control_dt) if config.perturbation.enabled else None
+        """Training's pushes and model randomisation (None: off)."""
+        self.start_sampler = None
+        """The failure-weighted start distribution (`starts.StartSampler`; None: uniform starts)."""
+        if config.failure_starts.enabled:
+            if self.controller.clip_frame is None:
+                raise ValueError("env.failure_starts needs a controller that plays clip frames as they are (clip playback)")
+            self.start_sampler = StartSampler(self.library, config.failure_starts)
         self.feedforward_gain = jnp.asarray(ragdoll.kd / ragdoll.kp, jnp.float32)
         self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
         self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
@@ -125,10 +137,19 @@ class DReConEnv:
         (translations [J, 3], rotations [J, 4]) in NumPy (host side; unbatched state)."""
         return qpos_to_pose(self.ragdoll, np.asarray(self.physics.qpos(state.physics), np.float64))
 
-    def reset(self, key: jax.Array) -> EnvState:
-        """A fresh episode: a random clip and frame, the simulated ragdoll set to the reference."""
+    def reset(self, key: jax.Array, start_weights: jax.Array | None = None) -> EnvState:
+        """A fresh episode: a random clip and frame, the simulated ragdoll set to the reference.
+        start_weights: the `start_sampler`'s bin probabilities to draw the clip and frame from
+        (failure-weighted starts); None: the controller's own uniform random start."""
         key, sub = jax.random.split(key)
-        return self._begin(self.controller.reset(sub), key)
+        if start_weights is None:
+            return self._begin(self.controller.reset(sub), key)
+        k_draw, k_start = jax.random.split(sub)
+        return self._begin(self.controller.start(self.start_sampler.draw(start_weights, k_draw), k_start), key)
+
+    def start_bin(self, state: EnvState) -> jax.Array:
+        """The `start_sampler`'s (flattened) bin of the clip frame the reference is at."""
+        return self.start_sampler.locate(self.controller.clip_frame(state.reference))
 
     def reset_from(self, start: PlaybackState, key: jax.Array) -> EnvState:
         """An episode starting at a clip frame (`start`: clip, frame, root offset; evaluation and
@@ -146,6 +167,11 @@ class DReConEnv:
         # their shapes alone (AutoReset resets every step: nothing is computed for them here).
         shapes = jax.eval_shape(lambda: self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True))[1])
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        perturbation = None
+        if self.perturbations is not None:
+            key, sub = jax.random.split(key)
+            perturbation = self.perturbations.init(sub)
+            metrics = metrics | self._perturbation_metrics(perturbation)
         return EnvState(
             physics=self.physics.init(qpos, qvel),
             reference=controller,
@@ -157,7 +183,13 @@ class DReConEnv:
             step=jnp.zeros((), jnp.int32),
             rng=key,
             metrics=metrics,
+            perturbation=perturbation,
         )
+
+    @staticmethod
+    def _perturbation_metrics(perturbation: PerturbationState) -> dict:
+        # "episode/" metrics are averaged over finished episodes (`ppo.rollout_metrics`).
+        return {"episode/pushes": perturbation.count.astype(jnp.float32)}
 
     def _score(self, sim: Features, ref: Features, controller: Any, step: jax.Array, finite: jax.Array):
         """(reward, metrics, failed, cut): the reward function's value and the termination
@@ -176,9 +208,12 @@ class DReConEnv:
     def step(self, state: EnvState, action: jax.Array, push: jax.Array | None = None, inputs: jax.Array | None = None) -> EnvState:
         """One control step: the reference moves on, the motors track it, physics runs, then score.
 
-        push: an optional horizontal force [3] (N, world frame) on the torso's centre of mass
-        for this step (perturbation tests). inputs: the controller's input vector [I] for this
-        step (a joystick, `controller.inputs` names them); None: its own random input."""
+        push: a horizontal force [3] (N, world frame) on the torso's centre of mass for this
+        step (evaluation's schedule; zeros for none): it replaces training's perturbations, so
+        the nominal ragdoll is simulated and the perturbation state stands still. None:
+        training's perturbations (`config.perturbation`: random pushes, the episode's friction
+        and masses), when on. inputs: the controller's input vector [I] for this step (a
+        joystick, `controller.inputs` names them); None: its own random input."""
         cfg = self.config
         controller = self.controller.step(state.reference, inputs)
         ref_qpos, ref_qvel = self.controller.pose(controller)
@@ -188,8 +223,14 @@ class DReConEnv:
             # MuJoCo's servo is kp (ctrl - q) - kd qdot: shifting ctrl by (kd / kp) qdot_ref makes
             # it kp (target - q) + kd (qdot_ref - qdot), damping relative to the reference's motion.
             ctrl = ctrl + self.feedforward_gain * ref_qvel[self.tables.dof_adr]
-        xfrc = None if push is None else jnp.zeros((self.model.nbody, 6), jnp.float32).at[self.push_body, :3].set(push)
-        physics, kin = self.physics.step(state.physics, ctrl, xfrc)
+        perturbation, scales = state.perturbation, None
+        if push is not None:
+            xfrc = jnp.zeros((self.model.nbody, 6), jnp.float32).at[self.push_body, :3].set(push)
+        elif perturbation is not None:
+            perturbation, xfrc, scales = self.perturbations.advance(perturbation)
+        else:
+            xfrc = None
+        physics, kin = self.physics.step(state.physics, ctrl, xfrc, scales)
         # Diverged in this step (the engine's own criterion, which a bad state handed in trips
         # too): the new state is garbage, whatever it looks like.
         finite = ~self.physics.diverged(physics)
@@ -198,6 +239,8 @@ class DReConEnv:
         ref = self.reference_features(controller, (ref_qpos, ref_qvel))
         step = state.step + 1
         reward, metrics, failed, cut = self._score(sim, ref, controller, step, finite)
+        if perturbation is not None:
+            metrics = metrics | self._perturbation_metrics(perturbation)
         return EnvState(
             physics=physics,
             reference=controller,
@@ -209,4 +252,5 @@ class DReConEnv:
             step=step,
             rng=state.rng,
             metrics=metrics,
+            perturbation=perturbation,
         )

@@ -2,11 +2,13 @@
 
 A backend is a `Physics` of pure functions over its own per-environment state pytree:
   init(qpos [nq], qvel [nv]) -> state         the ragdoll in that pose (contacts start fresh)
-  step(state, ctrl [nu], xfrc=None) -> (state, Kinematics)   `substeps` physics steps with fixed
-                                                  controls and external body wrenches xfrc
-                                                  [nbody, 6] (MuJoCo's xfrc_applied: force, then
-                                                  torque, world frame; None: none), and the
-                                                  kinematics at the new state
+  step(state, ctrl [nu], xfrc=None, scales=None) -> (state, Kinematics)   `substeps` physics
+                                                  steps with fixed controls and external body
+                                                  wrenches xfrc [nbody, 6] (MuJoCo's xfrc_applied:
+                                                  force, then torque, world frame; None: none), on
+                                                  the model with this simulation's `ModelScales`
+                                                  (None: the nominal model), and the kinematics at
+                                                  the new state
   kinematics(state) -> Kinematics             kinematics at the state's qpos/qvel
   qpos(state), qvel(state)
   diverged(state) -> bool                     whether the step that made `state` went unstable
@@ -24,6 +26,15 @@ Backends:
   float32 between calls). Host CPU only, single host: about 10x MJX on a CPU. The engine's
   auto-reset is off: a diverged simulation keeps its bad state, and its warning counters say so,
   instead of coming back silently in the model's rest pose.
+
+Per-simulation model parameters (`ModelScales`: friction and body masses, training's
+randomisation): MJX replaces the model's fields inside the vmapped step, so they vary along the
+batch (MuJoCo Playground's domain randomisation; the constants `mj_setConst` derives from the
+masses stay the nominal model's); the C engine writes them into its Batch's per-simulation model
+fields (`Batch.expand`) and reruns `mj_setConst` only for the simulations whose masses changed
+since the last call (the resets: about 2 ms for 8 of 256 simulations, against 30-40 ms for their
+four substeps; no difference in env-steps/s was measurable at 256 envs on 2 shared cores). Steps
+without scales and kinematics run on a second Batch with the nominal model.
 """
 
 from __future__ import annotations
@@ -81,6 +92,15 @@ class Kinematics(NamedTuple):
     subtree_com: jax.Array
 
 
+class ModelScales(NamedTuple):
+    """Factors of one simulation's model around the nominal one: friction [] scales every geom's
+    friction coefficients (the floor's too); mass [nbody] each body's mass and inertia (its
+    density; the world body's factor is unused)."""
+
+    friction: jax.Array
+    mass: jax.Array
+
+
 class Physics(NamedTuple):
     """A physics backend (see the module doc)."""
 
@@ -118,10 +138,21 @@ def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
     def init(qpos, qvel):
         return template.replace(qpos=jnp.asarray(qpos, template.qpos.dtype), qvel=jnp.asarray(qvel, template.qvel.dtype))
 
-    def step(data, ctrl, xfrc=None):
+    def scaled(scales):
+        if scales is None:
+            return mx
+        mass = jnp.asarray(scales.mass, mx.body_mass.dtype)
+        return mx.replace(
+            geom_friction=mx.geom_friction * jnp.asarray(scales.friction, mx.geom_friction.dtype),
+            body_mass=mx.body_mass * mass,
+            body_inertia=mx.body_inertia * mass[:, None],
+        )
+
+    def step(data, ctrl, xfrc=None, scales=None):
         xfrc = jnp.zeros_like(template.xfrc_applied) if xfrc is None else jnp.asarray(xfrc, template.xfrc_applied.dtype)
-        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(mx, d), data.replace(ctrl=ctrl, xfrc_applied=xfrc))
-        return data, mjx_kinematics(mx, data)
+        m = scaled(scales)
+        data = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(m, d), data.replace(ctrl=ctrl, xfrc_applied=xfrc))
+        return data, mjx_kinematics(m, data)
 
     return Physics(
         init=init,
@@ -157,24 +188,45 @@ class _BatchPool:
     """`mujoco.batch.Batch` objects per batch size, made on first use (host side only).
 
     A callback may see any batch size (1 for an unbatched call, B under vmap); each size gets
-    its own Batch of the same model, reused on every later call of that size.
+    its own Batch of the same model, reused on every later call of that size, and a second one
+    for calls with per-simulation `ModelScales` (`scaled`), so the nominal Batch never sees them.
     """
 
     def __init__(self, model: mujoco.MjModel, nthread: int):
         self.model = model
         self.nthread = nthread
         self.shapes = _shapes(model)
-        self._batches: dict[int, Any] = {}
+        self._batches: dict[tuple[int, bool], Any] = {}
 
-    def get(self, n: int):
-        if n not in self._batches:
+    def get(self, n: int, scaled: bool = False):
+        if (n, scaled) not in self._batches:
             from mujoco import batch
 
             b = batch.Batch(self.model, nsim=n, nthread=self.nthread)
             for name in _KIN_FIELDS:
                 b.bind(name)  # outputs are copied out only after calls made once they are bound
-            self._batches[n] = b
-        return self._batches[n]
+            if scaled:
+                for name in _SCALED_FIELDS:
+                    b.expand(name)
+            self._batches[n, scaled] = b
+        return self._batches[n, scaled]
+
+
+_SCALED_FIELDS = ("geom_friction", "body_mass", "body_inertia")
+
+
+def _apply_scales(pool: _BatchPool, b, friction: np.ndarray, mass: np.ndarray) -> None:
+    """Write per-simulation friction [n] and mass [n, nbody] factors into a scaled Batch; the
+    constants derived from the masses (`mj_setConst`) are recomputed only where they changed."""
+    model = pool.model
+    b.expand("geom_friction")[:] = model.geom_friction[None] * np.asarray(friction, np.float64).reshape(-1, 1, 1)
+    masses = b.expand("body_mass")
+    new = model.body_mass[None] * np.asarray(mass, np.float64).reshape(masses.shape)
+    changed = np.nonzero(np.any(masses != new, axis=1))[0]
+    if changed.size:
+        masses[changed] = new[changed]
+        b.expand("body_inertia")[changed] = model.body_inertia[None] * np.asarray(mass, np.float64).reshape(masses.shape)[changed, :, None]
+        b.set_const(ids=changed)
 
 
 def _shapes(model: mujoco.MjModel) -> dict[str, tuple[int, ...]]:
@@ -194,13 +246,19 @@ def _shapes(model: mujoco.MjModel) -> dict[str, tuple[int, ...]]:
     }
 
 
-def _run_batch(pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | None, xfrc: np.ndarray | None = None) -> dict:
+def _run_batch(
+    pool: _BatchPool, substeps: int, state: dict, ctrl: np.ndarray | None, xfrc: np.ndarray | None = None, scales: dict | None = None
+) -> dict:
     """Write the states into a Batch, step (or only run kinematics when ctrl is None), read back.
-    xfrc: body wrenches for the step; None clears any a previous call left in the Batch."""
+    xfrc: body wrenches for the step; None clears any a previous call left in the Batch.
+    scales: {"friction": [...], "mass": [..., nbody]} model factors per simulation (a step only);
+    None: the nominal model."""
     shapes = pool.shapes
     lead = state["qpos"].shape[:-1]
     n = int(np.prod(lead, dtype=np.int64))
-    b = pool.get(n)
+    b = pool.get(n, scaled=scales is not None)
+    if scales is not None:
+        _apply_scales(pool, b, np.reshape(scales["friction"], (n,)), np.reshape(scales["mass"], (n, pool.model.nbody)))
     for name in _STATE_FIELDS:
         b.bind(name)[:] = np.reshape(state[name], (n,) + shapes[name])
     if ctrl is None:
@@ -230,17 +288,21 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
     f32 = jnp.float32
     result = {name: jax.ShapeDtypeStruct(shape, f32) for name, shape in pool.shapes.items()}
 
-    def call(state: CState, ctrl: jax.Array | None, xfrc: jax.Array | None = None) -> tuple[CState, Kinematics]:
+    def call(state: CState, ctrl: jax.Array | None, xfrc: jax.Array | None = None, scales: ModelScales | None = None) -> tuple[CState, Kinematics]:
         args = {k: getattr(state, k) for k in _STATE_FIELDS}  # `diverged` is an output only
+        extra = {"ctrl": ctrl, "xfrc": xfrc}
+        if scales is not None:
+            extra["scales"] = {"friction": jnp.asarray(scales.friction, f32), "mass": jnp.asarray(scales.mass, f32)}
+        extra = {k: v for k, v in extra.items() if v is not None}
 
-        def host(args, ctrl=None, xfrc=None):
+        def host(args, extra):
             arrays = {k: np.asarray(v) for k, v in args.items()}
-            return _run_batch(pool, substeps, arrays, *(None if a is None else np.asarray(a) for a in (ctrl, xfrc)))
+            extra = jax.tree.map(np.asarray, extra)
+            return _run_batch(pool, substeps, arrays, extra.get("ctrl"), extra.get("xfrc"), extra.get("scales"))
 
         # "broadcast_all": under vmap the callback sees the whole batch at once, every argument
         # with the leading batch axes; unbatched it sees one simulation.
-        operands = tuple(a for a in (args, ctrl, xfrc) if a is not None)
-        out = jax.pure_callback(host, result, *operands, vmap_method="broadcast_all")
+        out = jax.pure_callback(host, result, args, extra, vmap_method="broadcast_all")
         new = CState(**{k: out[k] for k in (*_STATE_FIELDS, "diverged")})
         return new, Kinematics(new.qpos, new.qvel, *(out[k] for k in _KIN_FIELDS))
 
@@ -255,7 +317,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
 
     return Physics(
         init=init,
-        step=lambda state, ctrl, xfrc=None: call(state, jnp.asarray(ctrl, f32), None if xfrc is None else jnp.asarray(xfrc, f32)),
+        step=lambda state, ctrl, xfrc=None, scales=None: call(state, jnp.asarray(ctrl, f32), None if xfrc is None else jnp.asarray(xfrc, f32), scales),
         kinematics=lambda state: call(state, None)[1],
         qpos=lambda s: s.qpos,
         qvel=lambda s: s.qvel,

@@ -13,6 +13,9 @@ class AutoReset:
     """Restarts finished episodes inside `step`, from a fresh `reset` (a new random clip and
     frame), never from one cached state. The finished step's reward, terminated, truncated and
     metrics are kept, so the learner sees the episode end; everything else is the new episode's.
+    `step(state, action, start_weights)`: the fresh episodes start where `env.reset(key,
+    start_weights)` draws them (the failure-weighted starts, `env.starts`); without it, a plain
+    `env.reset(key)`.
     """
 
     def __init__(self, env):
@@ -24,10 +27,10 @@ class AutoReset:
     def reset(self, key: jax.Array):
         return self.env.reset(key)
 
-    def step(self, state, action: jax.Array):
+    def step(self, state, action: jax.Array, start_weights=None):
         state = self.env.step(state, action)
         key, sub = jax.random.split(state.rng)
-        fresh = self.env.reset(sub)
+        fresh = self.env.reset(sub) if start_weights is None else self.env.reset(sub, start_weights)
         done = state.done > 0
 
         def pick(new, old):
@@ -38,7 +41,8 @@ class AutoReset:
 
 
 class Batched:
-    """A batch of environments: `reset(key, num_envs)` and `step(states, actions)` over [B, ...]."""
+    """A batch of environments: `reset(key, num_envs)` and `step(states, actions)` over [B, ...];
+    `step(states, actions, start_weights)` passes the same start weights to every environment."""
 
     def __init__(self, env):
         self.env = env
@@ -51,5 +55,7 @@ class Batched:
     def reset(self, key: jax.Array, num_envs: int):
         return self._reset(jax.random.split(key, num_envs))
 
-    def step(self, states, actions: jax.Array):
-        return self._step(states, actions)
+    def step(self, states, actions: jax.Array, start_weights=None):
+        if start_weights is None:
+            return self._step(states, actions)
+        return jax.vmap(self.env.step, in_axes=(0, 0, None))(states, actions, start_weights)

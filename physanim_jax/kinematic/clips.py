@@ -195,6 +195,8 @@ class KinematicController(NamedTuple):
     clip_frame: S -> PlaybackState when the pose is exactly that clip frame (clip playback), so
       the reference ragdoll's features are a table lookup; None (blends, inertialization): the
       env runs the reference pose's kinematics each step.
+    playing: S -> PlaybackState, the clip and frame playing (a blend's destination), for reports
+      of what a controller plays (`kinematic.steering`); every controller here has one.
     """
 
     reset: Callable[[jax.Array], Any]
@@ -206,6 +208,7 @@ class KinematicController(NamedTuple):
     flags: Callable[[Any], jax.Array]
     inputs: tuple[str, ...] = ()
     clip_frame: Callable[[Any], PlaybackState] | None = None
+    playing: Callable[[Any], PlaybackState] | None = None
 
 
 def make_clip_playback(library: ClipLibrary) -> KinematicController:
@@ -220,4 +223,5 @@ def make_clip_playback(library: ClipLibrary) -> KinematicController:
         desired_velocity=lambda state: playback_pose(library, state)[1][:2],
         flags=lambda state: jnp.zeros(2, jnp.float32),
         clip_frame=lambda state: state,
+        playing=lambda state: state,
     )

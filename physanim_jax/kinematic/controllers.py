@@ -12,6 +12,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 from physanim_jax.assets import ASSETS
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, make_clip_playback
+from physanim_jax.kinematic.config import MatchingConfig
 
 DEFAULT_STATE_MACHINE = ASSETS / "state_machines" / "deepmimic_locomotion.yaml"
 """The state machine used when `EnvConfig.state_machine` is empty (the DeepMimic locomotion set)."""
@@ -19,10 +20,11 @@ DEFAULT_STATE_MACHINE = ASSETS / "state_machines" / "deepmimic_locomotion.yaml"
 
 @dataclasses.dataclass(frozen=True)
 class ControllerKind:
-    """One controller: `make(library, ragdoll, clip_names, state_machine)` builds it;
+    """One controller: `make(library, ragdoll, clip_names, state_machine, matching)` builds it;
     `inputs(state_machine)` lists its inputs as {"name", "meaning"} (cheap: nothing is built);
     `desired_velocity` and `flags` say what the observation's two controller terms hold.
-    `state_machine` is the machine's YAML data (`read_state_machine`), None for the others."""
+    `state_machine` is the machine's YAML data (`read_state_machine`), None for the others;
+    `matching` the `MatchingConfig` (read by motion matching only)."""
 
     name: str
     summary: str
@@ -58,11 +60,13 @@ def state_machine_of(config) -> dict | None:
     return read_state_machine(config.state_machine) if config.kinematic == "state_machine" else None
 
 
-def _make_playback(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None) -> KinematicController:
+def _make_playback(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None, matching: MatchingConfig) -> KinematicController:
     return make_clip_playback(library)
 
 
-def _make_state_machine(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None) -> KinematicController:
+def _make_state_machine(
+    library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None, matching: MatchingConfig
+) -> KinematicController:
     from physanim_jax.kinematic.state_machine import compile_state_machine, make_state_machine, parse_state_machine_config
 
     config = parse_state_machine_config(machine, "state machine")
@@ -70,10 +74,12 @@ def _make_state_machine(library: ClipLibrary, ragdoll, clip_names: Sequence[str]
     return make_state_machine(library, compiled)
 
 
-def _make_motion_matching(library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None) -> KinematicController:
+def _make_motion_matching(
+    library: ClipLibrary, ragdoll, clip_names: Sequence[str], machine: Mapping | None, matching: MatchingConfig
+) -> KinematicController:
     from physanim_jax.kinematic.motion_matching import make_motion_matching
 
-    return make_motion_matching(library, ragdoll)
+    return make_motion_matching(library, ragdoll, matching)
 
 
 def _state_machine_inputs(machine: Mapping | None) -> list[dict]:
@@ -90,12 +96,12 @@ def _state_machine_inputs(machine: Mapping | None) -> list[dict]:
 
 
 def _matching_inputs(machine: Mapping | None) -> list[dict]:
-    from physanim_jax.kinematic.motion_matching import INPUTS, MatchingConfig
+    from physanim_jax.kinematic.motion_matching import INPUTS
 
     low, high = MatchingConfig().speed_range
     meaning = {
         "direction": "the desired direction of travel (rad, world yaw, counter-clockwise from +x)",
-        "speed": f"the desired speed (m/s), trained on [{low:g}, {high:g}]",
+        "speed": f"the desired speed (m/s), trained on the speeds within [{low:g}, {high:g}] the clips reach (their speeds x env.matching.rate_range)",
     }
     return [{"name": n, "meaning": meaning[n]} for n in INPUTS]
 
@@ -133,10 +139,15 @@ CONTROLLERS = {
 
 
 def make_controller(
-    name: str, library: ClipLibrary, ragdoll, clip_names: Sequence[str], state_machine: Mapping | None = None
+    name: str,
+    library: ClipLibrary,
+    ragdoll,
+    clip_names: Sequence[str],
+    state_machine: Mapping | None = None,
+    matching: MatchingConfig = MatchingConfig(),
 ) -> KinematicController:
     """The controller called `name` over `library` (see `CONTROLLERS`); `state_machine`: the
-    machine's data (`read_state_machine`) for "state_machine"."""
+    machine's data (`read_state_machine`) for "state_machine"; `matching`: motion matching's settings."""
     if name not in CONTROLLERS:
         raise ValueError(f"unknown kinematic controller {name!r}; available: {list(CONTROLLERS)}")
-    return CONTROLLERS[name].make(library, ragdoll, clip_names, state_machine)
+    return CONTROLLERS[name].make(library, ragdoll, clip_names, state_machine, matching)

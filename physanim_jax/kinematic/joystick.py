@@ -123,11 +123,18 @@ def predict(traj: Trajectory, goal_velocity, goal_facing, halflife: float, times
     return displacement, facing
 
 
-def random_command(key: jax.Array, speed_range: tuple[float, float]) -> Command:
-    """A random world-frame command: direction uniform on the circle, speed uniform in `speed_range`."""
+def random_command(key: jax.Array, speeds: Sequence[tuple[float, float]]) -> Command:
+    """A random world-frame command: direction uniform on the circle, speed uniform over the
+    union of the disjoint intervals `speeds` ((low, high) m/s, e.g. one: a plain range)."""
     key_dir, key_speed = jax.random.split(key)
     direction = jax.random.uniform(key_dir, (), jnp.float32, -jnp.pi, jnp.pi)
-    speed = jax.random.uniform(key_speed, (), jnp.float32, speed_range[0], speed_range[1])
+    low = np.array([lo for lo, _ in speeds], np.float32)
+    width = np.array([hi - lo for lo, hi in speeds], np.float32)
+    # One uniform draw over the intervals laid end to end, then mapped back into its interval.
+    u = jax.random.uniform(key_speed, (), jnp.float32, 0.0, float(width.sum()))
+    edges = np.cumsum(width) - width
+    which = jnp.clip(jnp.searchsorted(jnp.asarray(edges), u, side="right") - 1, 0, len(speeds) - 1)
+    speed = jnp.asarray(low)[which] + u - jnp.asarray(edges)[which]
     return Command(direction, speed, jnp.bool_(False))
 
 

@@ -26,7 +26,7 @@ candidate; the end-clamp and end margin apply to non-cyclic clips only.
 
 from __future__ import annotations
 
-import dataclasses
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -45,49 +45,13 @@ from physanim_jax.kinematic.clips import (
     playback_step,
     yaw_of,
 )
-from physanim_jax.kinematic.joystick import Command, Trajectory, command, decay, fade, goal, predict, random_command, trajectory_step
+from physanim_jax.kinematic.config import MatchingConfig
+from physanim_jax.kinematic.feet import STANCE_HEIGHT, Soles, make_soles, planted_slip, planted_table, sole_points
+from physanim_jax.kinematic.joystick import Command, Trajectory, command, decay, fade, goal, predict, random_command, trajectory_step, wrap
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.rig import quat
 
-
-@dataclasses.dataclass(frozen=True)
-class MatchingConfig:
-    """Motion matching settings (times in seconds, converted to control steps on the host)."""
-
-    horizons: tuple[float, ...] = (1.0 / 3.0, 2.0 / 3.0, 1.0)
-    """Future trajectory sample times (Holden's +20/+40/+60 frames at 60 Hz)."""
-    foot_position_weight: float = 0.75
-    foot_velocity_weight: float = 1.0
-    hip_velocity_weight: float = 1.0
-    trajectory_position_weight: float = 1.0
-    trajectory_direction_weight: float = 1.5
-    heading_window: float = 0.5
-    """Width of the moving average that smooths the root's position and heading into the
-    character frame (the pelvis sways and twists each step; Holden smooths over ~1 s)."""
-    search_every: float = 0.1
-    """Seconds between scheduled searches (Holden: 0.1 s)."""
-    exclude_window: float = 0.2
-    """Frames of the playing clip within this time of the playing frame are never candidates
-    (Holden: 20 frames at 60 Hz; shorter here because our loops last 0.8-1.3 s)."""
-    end_margin: float = 1.0 / 3.0
-    """Non-cyclic clips: frames this close to the end are never candidates."""
-    inertialization_halflife: float = 0.1
-    root_velocity_halflife: float = 0.5
-    """Halflife of the exponential decay of a transition's root horizontal velocity offset; the
-    distance it adds is kept. A run-to-walk switch then brakes over about a second instead of
-    the pose spring's 0.1 s, which a simulated character cannot follow."""
-    trajectory_halflife: float = 0.27
-    """Halflife of the velocity and facing springs of the desired trajectory."""
-    command_interval: tuple[float, float] = (1.5, 5.0)
-    """Random joystick: seconds between new commands, uniform in this range."""
-    speed_range: tuple[float, float] = (0.8, 3.5)
-    """Random joystick: speed (m/s), uniform in this range (our clips walk at ~1, run at ~3.5)."""
-    continuing_bias: float = 2.0
-    """Cost taken off the playing frame's in a search (Unreal's continuing pose cost bias): a
-    jump must win by more than this. Without it two near-identical clips (our two straight
-    walks) trade places more than once a second, each swap a transition."""
-    command_tolerance: float = 1e-3
-    """An explicit command differing from the last by more than this (rad, m/s) forces a search."""
+__all__ = ["MatchingConfig", "MatchingState", "MotionDatabase", "build_database", "make_motion_matching"]
 
 
 class MotionDatabase(struct.PyTreeNode):
@@ -100,10 +64,19 @@ class MotionDatabase(struct.PyTreeNode):
       candidate: [C, T] frames a search may jump to.
       frame: [C, T, 3] the character frame (x, y, heading) in the clip's coordinates.
       frame_velocity: [C, T, 3] its rate of change (vx, vy, yaw rate).
+      speed: [C, T] the character frame's horizontal speed (m/s), what playback-rate warping scales.
+      trajectory: [C, T, K, 3] the future trajectory before normalisation: (x, y) in the
+        character frame and the heading change, at each horizon (rate warping rescales them).
+      feet_local: [C, T, F, 2] each foot in the character frame (x, y).
+      planted: [C, T, F] whether each foot is planted (`feet.planted_table`).
+      soles: the feet's sole points (`feet.Soles`), for the planted-foot correction.
       period: [C] frames of one loop (cyclic clips: T_c - 1, whose last frame repeats the first;
         others: T_c), for the distance between frames.
       qpos_adr, dof_adr: [H] hinge addresses in qpos / qvel.
       feet: body indices of the feet whose features are matched.
+      speeds: the command speeds (m/s) the clips reach with rate warping, as disjoint
+        (low, high) intervals within `MatchingConfig.speed_range` (what the random joystick draws).
+      max_speed: the fastest any frame moves (m/s) at the highest rate.
       groups: (name, start, stop) of each feature group.
       horizons: future trajectory samples, in control steps.
       search_every, exclude_window: in control steps.
@@ -117,10 +90,17 @@ class MotionDatabase(struct.PyTreeNode):
     candidate: jax.Array
     frame: jax.Array
     frame_velocity: jax.Array
+    speed: jax.Array
+    trajectory: jax.Array
+    feet_local: jax.Array
+    planted: jax.Array
+    soles: Soles
     period: jax.Array
     qpos_adr: jax.Array
     dof_adr: jax.Array
     feet: tuple[int, ...] = struct.field(pytree_node=False)
+    speeds: tuple[tuple[float, float], ...] = struct.field(pytree_node=False)
+    max_speed: float = struct.field(pytree_node=False)
     groups: tuple[tuple[str, int, int], ...] = struct.field(pytree_node=False)
     horizons: tuple[int, ...] = struct.field(pytree_node=False)
     search_every: int = struct.field(pytree_node=False)
@@ -131,6 +111,11 @@ class MotionDatabase(struct.PyTreeNode):
     def trajectory_start(self) -> int:
         """Index of the first trajectory feature: the features before it describe the pose."""
         return dict((n, a) for n, a, _ in self.groups)["trajectory_position"]
+
+    @property
+    def warps_rate(self) -> bool:
+        """Whether clips play at rates other than 1 (`MatchingConfig.rate_range`)."""
+        return tuple(self.config.rate_range) != (1.0, 1.0)
 
 
 class PoseOffsets(NamedTuple):
@@ -153,6 +138,12 @@ class MatchingState(NamedTuple):
       timer: [] control steps until the random joystick draws a new command.
       since_search: [] control steps since the last search.
       key: the random joystick's PRNG key.
+      phase: [] the fraction of a frame played beyond `playback.frame` (rate warping).
+      rate: [] frames played per control step (1: the clip's own speed).
+      turn: [] the orientation warp's yaw rate (rad/s) ...
+      pivot: [2] ... and the world point it turns the character about (the stance feet).
+      soles: [F, P, 3] the feet's sole points in the pose now (`feet.sole_points`).
+      slip: [2] the planted-foot correction's velocity (m/s, world) this step.
     """
 
     playback: PlaybackState
@@ -162,6 +153,12 @@ class MatchingState(NamedTuple):
     timer: jax.Array
     since_search: jax.Array
     key: jax.Array
+    phase: jax.Array
+    rate: jax.Array
+    turn: jax.Array
+    pivot: jax.Array
+    soles: jax.Array
+    slip: jax.Array
 
 
 # ---------------------------------------------------------------------------------------------
@@ -176,6 +173,41 @@ def foot_bodies(ragdoll: Ragdoll) -> tuple[int, ...]:
     if not feet:
         raise ValueError("motion matching needs the ragdoll's feet: its topology has no 'foot' part")
     return feet
+
+
+def leg_bodies(ragdoll: Ragdoll, feet: Sequence[int]) -> list[list[int]]:
+    """Per foot body of `feet`, the foot bodies of its leg: itself and the "foot" parts below it (toes)."""
+    topo = ragdoll.topology
+
+    def below(b: int, f: int) -> bool:
+        while b >= 0 and b != f:
+            b = int(topo.parent[b])
+        return b == f
+
+    return [[b for b, p in enumerate(topo.part) if p == "foot" and below(b, f)] for f in feet]
+
+
+def reachable_speeds(clip_speeds: Sequence[float], config: MatchingConfig) -> tuple[tuple[float, float], ...]:
+    """The command speeds the clips reach: each moving clip's speed (m/s) times
+    `config.rate_range`, merged, within `config.speed_range` (all of it when none overlaps or
+    `reachable_commands` is off)."""
+    low, high = config.speed_range
+    if not config.reachable_commands:
+        return ((float(low), float(high)),)
+    spans = sorted((max(low, v * config.rate_range[0]), min(high, v * config.rate_range[1])) for v in clip_speeds if v >= MIN_CLIP_SPEED)
+    merged: list[list[float]] = []
+    for lo, hi in spans:
+        if hi < lo:
+            continue
+        if merged and lo <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], hi)
+        else:
+            merged.append([lo, hi])
+    return tuple((float(a), float(b)) for a, b in merged) or ((float(low), float(high)),)
+
+
+MIN_CLIP_SPEED = 0.3
+"""m/s: a clip (or frame) slower than this stands rather than moves; rate warping leaves it at its own rate."""
 
 
 def _se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -241,6 +273,7 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
     half = max(0, round(config.heading_window / dt)) // 2
     margin = max(1, round(config.end_margin / dt))
     feet = foot_bodies(ragdoll)
+    soles = make_soles(ragdoll, leg_bodies(ragdoll, feet))
     qpos_all, qvel_all = np.asarray(library.qpos, np.float64), np.asarray(library.qvel, np.float64)
     num_frames, cyclic_all = np.asarray(library.num_frames), np.asarray(library.cyclic)
     cycles = np.asarray(library.cycle, np.float64)
@@ -249,6 +282,8 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
     raw = np.zeros((num_clips, length, 6 * len(feet) + 3 + 4 * len(horizons)))
     frame = np.zeros((num_clips, length, 3))
     frame_velocity = np.zeros((num_clips, length, 3))
+    trajectory = np.zeros((num_clips, length, len(horizons), 3))
+    feet_local = np.zeros((num_clips, length, len(feet), 2))
     candidate = np.zeros((num_clips, length), bool)
     valid = np.zeros((num_clips, length), bool)
     period = np.zeros(num_clips, np.int32)
@@ -283,10 +318,16 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
             ],
             -1,
         )
-        raw[c] = np.concatenate([rows, np.repeat(rows[-1:], length - n, 0)])
-        frame[c] = np.concatenate([now, np.repeat(now[-1:], length - n, 0)])
         vel = (smooth[1 : n + 1] - smooth[:n]) / dt
-        frame_velocity[c] = np.concatenate([vel, np.repeat(vel[-1:], length - n, 0)])
+
+        def pad(a, n=n):
+            return np.concatenate([a, np.repeat(a[-1:], length - n, 0)])
+
+        raw[c] = pad(rows)
+        frame[c] = pad(now)
+        frame_velocity[c] = pad(vel)
+        trajectory[c] = pad(np.concatenate([traj_pos, turn[..., None]], -1))
+        feet_local[c] = pad(_local(heading, feet_pos)[..., :2])
         played = n - 1 if cyclic else n  # a cyclic clip's last frame repeats its first and never plays
         valid[c, :played] = True
         candidate[c, : (played if cyclic else max(1, n - margin))] = True
@@ -299,6 +340,8 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
         ("trajectory_position", 2 * len(horizons), config.trajectory_position_weight),
         ("trajectory_direction", 2 * len(horizons), config.trajectory_direction_weight),
     ]
+    speed = np.linalg.norm(frame_velocity[..., :2], axis=-1)
+    clip_speeds = [float(speed[c][valid[c]].mean()) for c in range(num_clips)]
     rows = raw[valid]
     mean = rows.mean(0)
     std = rows.std(0)
@@ -318,10 +361,17 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
         candidate=jnp.asarray(candidate),
         frame=jnp.asarray(frame, jnp.float32),
         frame_velocity=jnp.asarray(frame_velocity, jnp.float32),
+        speed=jnp.asarray(speed, jnp.float32),
+        trajectory=jnp.asarray(trajectory, jnp.float32),
+        feet_local=jnp.asarray(feet_local, jnp.float32),
+        planted=jnp.asarray(planted_table(ragdoll, soles, library)),
+        soles=soles,
         period=jnp.asarray(period, jnp.int32),
         qpos_adr=jnp.asarray(ragdoll.qpos_adr, jnp.int32),
         dof_adr=jnp.asarray(ragdoll.dof_adr, jnp.int32),
         feet=feet,
+        speeds=reachable_speeds(clip_speeds, config),
+        max_speed=float(speed[valid].max() * config.rate_range[1]),
         groups=tuple(groups),
         horizons=horizons,
         search_every=max(1, round(config.search_every / dt)),
@@ -366,23 +416,51 @@ def query(db: MotionDatabase, state: MatchingState) -> jax.Array:
     return jnp.concatenate([db.features[pb.clip, pb.frame, :start], trajectory])
 
 
+def rates(db: MotionDatabase, speed: jax.Array) -> jax.Array:
+    """[C, T] the playback rate each frame would take for a command of `speed` (m/s): the one
+    that brings its speed to the command's, within `rate_range`; 1 for a frame that stands."""
+    lo, hi = db.config.rate_range
+    moving = db.speed >= MIN_CLIP_SPEED
+    return jnp.where(moving, jnp.clip(speed / jnp.where(moving, db.speed, 1.0), lo, hi), 1.0)
+
+
+def _warped_trajectory(db: MotionDatabase, rate: jax.Array) -> jax.Array:
+    """[C, T, 4K] normalised trajectory features of every frame played at `rate` [C, T]: its
+    future positions and turns at the horizons scale with the rate (to first order)."""
+    start = db.trajectory_start
+    position = db.trajectory[..., :2] * rate[..., None, None]
+    turn = db.trajectory[..., 2] * rate[..., None]
+    direction = jnp.stack([jnp.cos(turn), jnp.sin(turn)], -1)
+    shape = rate.shape + (-1,)
+    raw = jnp.concatenate([position.reshape(shape), direction.reshape(shape)], -1)
+    return (raw - db.mean[start:]) / db.scale[start:]
+
+
 def search(
-    db: MotionDatabase, q: jax.Array, clip: jax.Array, frame: jax.Array, force: jax.Array
-) -> tuple[jax.Array, jax.Array, jax.Array]:
+    db: MotionDatabase, q: jax.Array, clip: jax.Array, frame: jax.Array, force: jax.Array, speed: jax.Array | float = 1.0
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Brute-force nearest neighbour of the query `q` [F] over every candidate frame, frames of
     the playing clip within `exclude_window` of `frame` left out; the playing frame's own cost,
     less `continuing_bias`, seeds the best, so staying wins ties (unless `force`, e.g. at a clip end).
-    Returns (clip, frame, switched)."""
-    cost = jnp.sum(jnp.square(db.features - q), -1)  # [C, T]
+    With rate warping each frame's trajectory is compared as it would play for a command of
+    `speed` (m/s). Returns (clip, frame, switched, the new frame's rate)."""
+    if db.warps_rate:
+        rate = rates(db, speed)
+        start = db.trajectory_start
+        cost = jnp.sum(jnp.square(db.features[..., :start] - q[:start]), -1) + jnp.sum(jnp.square(_warped_trajectory(db, rate) - q[start:]), -1)
+    else:
+        rate = jnp.ones(db.features.shape[:2], jnp.float32)
+        cost = jnp.sum(jnp.square(db.features - q), -1)  # [C, T]
     length = cost.shape[1]
     distance = jnp.abs(jnp.arange(length) - frame)
     distance = jnp.where(db.library.cyclic[clip], jnp.minimum(distance, db.period[clip] - distance), distance)
     near = (jnp.arange(cost.shape[0])[:, None] == clip) & (distance <= db.exclude_window)
+    stay = jnp.where(force, jnp.inf, cost[clip, frame] - db.config.continuing_bias)
     cost = jnp.where(db.candidate & ~near, cost, jnp.inf).ravel()
     best = jnp.argmin(cost)
-    stay = jnp.where(force, jnp.inf, jnp.sum(jnp.square(db.features[clip, frame] - q)) - db.config.continuing_bias)
     switched = cost[best] < stay
-    return jnp.where(switched, best // length, clip), jnp.where(switched, best % length, frame), switched
+    new_clip, new_frame = jnp.where(switched, best // length, clip), jnp.where(switched, best % length, frame)
+    return new_clip, new_frame, switched, rate[new_clip, new_frame]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -439,10 +517,9 @@ def matching_start(db: MotionDatabase, playback: PlaybackState, key: jax.Array) 
     key, key_timer = jax.random.split(key)
     here = character_frame(db, playback)
     rate = db.frame_velocity[playback.clip, playback.frame]
-    c, s = jnp.cos(playback.offset[2]), jnp.sin(playback.offset[2])
-    velocity = jnp.stack([c * rate[0] - s * rate[1], s * rate[0] + c * rate[1]])
+    velocity = _rotate(playback.offset[2], rate[:2])
     nv = db.library.qvel.shape[-1]
-    return MatchingState(
+    state = MatchingState(
         playback=playback,
         offsets=PoseOffsets(jnp.zeros(nv, jnp.float32), jnp.zeros(nv, jnp.float32)),
         trajectory=Trajectory(velocity, jnp.zeros(2, jnp.float32), here[2], rate[2]),
@@ -450,7 +527,14 @@ def matching_start(db: MotionDatabase, playback: PlaybackState, key: jax.Array) 
         timer=_command_steps(db, key_timer),
         since_search=jnp.int32(db.search_every),
         key=key,
+        phase=jnp.float32(0.0),
+        rate=jnp.float32(1.0),
+        turn=jnp.float32(0.0),
+        pivot=here[:2],
+        soles=jnp.zeros(db.soles.points.shape, jnp.float32),
+        slip=jnp.zeros(2, jnp.float32),
     )
+    return state._replace(soles=sole_points(db.soles, matching_pose(db, state)[0]))
 
 
 def matching_reset(db: MotionDatabase, key: jax.Array) -> MatchingState:
@@ -465,16 +549,77 @@ def _same(a: Command, b: Command, tolerance: float) -> jax.Array:
     ) & (a.local == b.local)
 
 
+def _rotate(angle: jax.Array, v: jax.Array) -> jax.Array:
+    """2-vectors v [..., 2] rotated by `angle` (rad)."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+
+def _select(pick: jax.Array, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(pick, x, y), a, b)
+
+
+def played_pose(db: MotionDatabase, state: MatchingState) -> tuple[jax.Array, jax.Array]:
+    """The played pose (qpos [nq], qvel [nv]) before inertialization: `phase` of the way from
+    the playing frame to the next, its velocities `rate` times the clip's, plus the orientation
+    warp's turn about its pivot."""
+    pb, lib = state.playback, db.library
+    qpos, qvel = playback_pose(lib, pb)
+    if db.warps_rate:  # a cyclic clip's frame after T - 2 is T - 1 (the first pose moved on by its cycle)
+        q1, v1 = playback_pose(lib, pb._replace(frame=jnp.minimum(pb.frame + 1, lib.num_frames[pb.clip] - 1)))
+        t = state.phase
+        nlerp = qpos[3:7] + t * (jnp.where(jnp.dot(qpos[3:7], q1[3:7]) < 0.0, -q1[3:7], q1[3:7]) - qpos[3:7])
+        root = jnp.where(t > 0.0, nlerp / jnp.linalg.norm(nlerp), qpos[3:7])
+        qpos = (qpos + t * (q1 - qpos)).at[3:7].set(root)
+        qvel = (qvel + t * (v1 - qvel)) * state.rate
+    qvel = qvel.at[:2].add(state.slip)
+    if db.config.turn_warp_rate > 0:
+        spin = jnp.stack([0.0, 0.0, state.turn])
+        arm = qpos[:2] - state.pivot
+        qvel = qvel.at[:2].add(state.turn * jnp.stack([-arm[1], arm[0]])).at[3:6].add(quat.rotate(quat.conj(qpos[3:7]), spin))
+    return qpos, qvel
+
+
+def _advance(db: MotionDatabase, playback: PlaybackState, offsets: PoseOffsets) -> tuple[PlaybackState, PoseOffsets]:
+    """One frame on. A loop wrap is a transition too: our mocap loops do not close exactly (up to
+    0.9 rad on a hinge, 0.15 m on the root), so the seam between the last frame and the first is
+    hidden by inertialization offsets the same way."""
+    nxt = playback_step(db.library, playback)
+    unwrapped = playback._replace(frame=jnp.minimum(playback.frame + 1, db.library.num_frames[playback.clip] - 1))
+    wrapped = nxt.frame != unwrapped.frame
+    seam = pose_difference(db, apply_offsets(db, *playback_pose(db.library, unwrapped), offsets), playback_pose(db.library, nxt))
+    return nxt, _select(wrapped, seam, offsets)
+
+
+def _turn_warp(db: MotionDatabase, state: MatchingState, goal_facing: jax.Array) -> MatchingState:
+    """The orientation warp: turn the character toward `goal_facing` beyond the clip's own turn
+    (bounded), about its stance feet, so a planted foot stays where it is."""
+    cfg, pb = db.config, state.playback
+    here = character_frame(db, pb)
+    own = db.frame_velocity[pb.clip, pb.frame, 2] * state.rate
+    turn = jnp.clip(cfg.turn_warp_gain * wrap(goal_facing - here[2]) - own, -cfg.turn_warp_rate, cfg.turn_warp_rate)
+    weight = db.planted[pb.clip, pb.frame].astype(jnp.float32)
+    local = jnp.sum(weight[:, None] * db.feet_local[pb.clip, pb.frame], 0) / jnp.maximum(weight.sum(), 1.0)
+    pivot = here[:2] + _rotate(here[2], local)
+    delta = turn * db.library.dt
+    about = jnp.concatenate([pivot - _rotate(delta, pivot), delta[None]])  # rotation by delta about the pivot
+    x, v = state.offsets
+    # World-frame offsets turn with the character: positions, velocities, rotation vectors.
+    x = x.at[0:2].set(_rotate(delta, x[0:2])).at[3:5].set(_rotate(delta, x[3:5]))
+    v = v.at[0:2].set(_rotate(delta, v[0:2])).at[3:5].set(_rotate(delta, v[3:5]))
+    return state._replace(playback=pb._replace(offset=_compose(about, pb.offset)), offsets=PoseOffsets(x, v), turn=turn, pivot=pivot)
+
+
 def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None = None) -> MatchingState:
     """One control step. `cmd`: the joystick now (scripted play); None: the random joystick
-    (a new world-frame command at random intervals, `MatchingConfig.command_interval`)."""
+    (a new world-frame command at random intervals, `MatchingConfig.command_interval`, at a
+    speed the database reaches, `MotionDatabase.speeds`)."""
     cfg, dt, pb = db.config, db.library.dt, state.playback
     key, timer = state.key, state.timer
     if cmd is None:
         key, key_command, key_timer = jax.random.split(key, 3)
         draw = timer <= 1
-        new = random_command(key_command, cfg.speed_range)
-        cmd = jax.tree.map(lambda a, b: jnp.where(draw, a, b), new, state.command)
+        cmd = _select(draw, random_command(key_command, db.speeds), state.command)
         timer = jnp.where(draw, _command_steps(db, key_timer), timer - 1)
         changed = draw
     else:
@@ -488,41 +633,76 @@ def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None 
 
     at_end = ~db.candidate[pb.clip, pb.frame]
     due = (state.since_search + 1 >= db.search_every) | changed | at_end
-    clip, frame, switched = search(db, query(db, state), pb.clip, pb.frame, at_end)
+    speed = jnp.linalg.norm(goal_velocity)
+    clip, frame, switched, jump_rate = search(db, query(db, state), pb.clip, pb.frame, at_end, speed)
     switched = switched & due
     # Re-root the new clip so its character frame lands on the current one.
-    offset = _compose(here, _inverse(db.frame[clip, frame]))
-    dst = PlaybackState(clip=clip, frame=frame, offset=offset)
-    src_pose = apply_offsets(db, *playback_pose(db.library, pb), state.offsets)
-    jumped = pose_difference(db, src_pose, playback_pose(db.library, dst))
-    offsets = jax.tree.map(lambda a, b: jnp.where(switched, a, b), jumped, state.offsets)
-    playback = jax.tree.map(lambda a, b: jnp.where(switched, a, b), dst, pb)
+    dst = state._replace(
+        playback=PlaybackState(clip=clip, frame=frame, offset=_compose(here, _inverse(db.frame[clip, frame]))),
+        phase=jnp.float32(0.0),
+        rate=jump_rate,
+    )
+    jumped = pose_difference(db, apply_offsets(db, *played_pose(db, state), state.offsets), played_pose(db, dst))
+    state = _select(switched, dst._replace(offsets=jumped), state)
 
-    # A loop wrap is a transition too: our mocap loops do not close exactly (up to 0.9 rad on a
-    # hinge, 0.15 m on the root), so the seam between the last frame and the first is hidden
-    # the same way.
-    nxt = playback_step(db.library, playback)
-    unwrapped = playback._replace(frame=jnp.minimum(playback.frame + 1, db.library.num_frames[playback.clip] - 1))
-    wrapped = nxt.frame != unwrapped.frame
-    seam = pose_difference(db, apply_offsets(db, *playback_pose(db.library, unwrapped), offsets), playback_pose(db.library, nxt))
-    offsets = jax.tree.map(lambda a, b: jnp.where(wrapped, a, b), seam, offsets)
+    playback, offsets, rate, phase = state.playback, state.offsets, state.rate, state.phase
+    if db.warps_rate:
+        target = rates(db, speed)[playback.clip, playback.frame]
+        rate = rate + (target - rate) * (1.0 - math.exp(-math.log(2.0) * dt / cfg.rate_halflife))
+        phase = phase + rate
+        steps = jnp.floor(phase)
+        phase = phase - steps
+    else:
+        steps = jnp.float32(1.0)
+    for k in range(math.ceil(cfg.rate_range[1])):  # frames to play this step: 0, 1 or 2 with rates up to 2
+        moved = _advance(db, playback, offsets)
+        playback, offsets = _select(k < steps, moved, (playback, offsets))
 
     x, v = decay(offsets.x, offsets.v, cfg.inertialization_halflife, dt)
     # The spring would also pull the root back onto the new clip's path (braking below the new
     # clip's speed, then catching up); instead the root keeps the distance and only its
     # velocity offset fades.
     root_x, root_v = fade(offsets.x[:2], offsets.v[:2], cfg.root_velocity_halflife, dt)
-    x, v = x.at[:2].set(root_x), v.at[:2].set(root_v)
-    return state._replace(
-        playback=nxt,
+    # Frequent jumps between frames whose root velocities differ in direction (one long take,
+    # a walk that curves) would pile the kept velocity offsets up: the CMU walk's reference
+    # reached 4 m/s. The root never moves faster than the fastest frame plays.
+    played = _rotate(playback.offset[2], db.frame_velocity[playback.clip, playback.frame, :2]) * rate
+    moving = played + root_v
+    root_v = moving * jnp.minimum(1.0, db.max_speed / jnp.maximum(jnp.linalg.norm(moving), 1e-9)) - played
+    # The kept distance moves the clip itself (its root offset), so the character frame the
+    # search, the orientation warp and the planted feet work in stays where the character is.
+    x, v = x.at[:2].set(0.0), v.at[:2].set(root_v)
+    state = state._replace(
+        playback=playback._replace(offset=playback.offset.at[:2].add(root_x)),
         offsets=PoseOffsets(x, v),
         since_search=jnp.where(due, 0, state.since_search + 1).astype(jnp.int32),
+        phase=phase,
+        rate=rate,
+    )
+    if cfg.turn_warp_rate > 0:
+        state = _turn_warp(db, state, goal_facing)
+    return _plant_feet(db, state) if cfg.plant_feet else state
+
+
+def _plant_feet(db: MotionDatabase, state: MatchingState) -> MatchingState:
+    """Move the character back, rigidly, by how far the point each planted foot stands on slid
+    along the floor this step (`feet.planted_slip`): inertialization offsets decaying, a kept
+    root velocity offset and the warps would otherwise skate it (a seam's hinge offsets of up
+    to 0.9 rad decaying over 0.2 s move a stance foot by centimetres)."""
+    pb = state.playback
+    after = sole_points(db.soles, matching_pose(db, state)[0])
+    stands = db.planted[pb.clip, pb.frame] & (state.soles[..., 2].min(-1) < STANCE_HEIGHT)
+    back = -planted_slip(state.soles, after, stands)
+    return state._replace(
+        playback=pb._replace(offset=pb.offset.at[:2].add(back)),
+        soles=after.at[..., :2].add(back),
+        slip=back / db.library.dt,
     )
 
 
 def matching_pose(db: MotionDatabase, state: MatchingState) -> tuple[jax.Array, jax.Array]:
-    """The reference ragdoll's (qpos [nq], qvel [nv]): the played frame plus the offsets."""
-    return apply_offsets(db, *playback_pose(db.library, state.playback), state.offsets)
+    """The reference ragdoll's (qpos [nq], qvel [nv]): the played pose plus the offsets."""
+    return apply_offsets(db, *played_pose(db, state), state.offsets)
 
 
 def matching_desired_velocity(db: MotionDatabase, state: MatchingState) -> jax.Array:
@@ -563,4 +743,5 @@ def make_motion_matching(
         desired_velocity=lambda state: matching_desired_velocity(db, state),
         flags=lambda state: matching_flags(db, state),
         inputs=INPUTS,
+        playing=lambda state: state.playback,
     )

@@ -787,4 +787,5 @@ def make_state_machine(library: ClipLibrary, machine: StateMachine) -> Kinematic
         desired_velocity=lambda state: desired_velocity(library, machine, state),
         flags=lambda state: flags(machine, state),
         inputs=machine.input_names,
+        playing=lambda state: state.current,
     )

@@ -12,6 +12,7 @@ from physanim_jax.env.observations import OBSERVATIONS
 from physanim_jax.ragdoll import dof
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.rig.skeleton import Motion
+from physanim_jax.rig.symmetry import Symmetry
 
 # Table 1 of the paper we implement (Llobera, Booth, Charbonnier, MIG'21).
 PAPER_TABLE = (
@@ -38,15 +39,21 @@ def _size_formula(observation: str, num_dof: int, num_observed: int) -> str:
 
 
 def format_report(
-    ragdoll: Ragdoll, motions: Sequence[Motion], observation: str | None = None, observed_bodies: Sequence[str] = ()
+    ragdoll: Ragdoll,
+    motions: Sequence[Motion],
+    observation: str | None = None,
+    observed_bodies: Sequence[str] = (),
+    symmetry: Symmetry | str | None = None,
 ) -> str:
     """A plain-text report of a generated ragdoll, with DReCon's N_obs; `observation`: the name
     of the env's observation, whose N_obs is reported beside it; `observed_bodies`:
-    `EnvConfig.observed_bodies`."""
+    `EnvConfig.observed_bodies`; `symmetry`: the rig's left/right pairs, or why it has none (a
+    line of its own), None: no such line."""
     rig = ragdoll.rig
     frames = sum(m.num_frames for m in motions)
     lines = [
         f"Ragdoll of {rig.name!r} ({rig.source_format}, {rig.num_joints} rig joints; {len(motions)} clip(s), {frames} frames)",
+        *([] if symmetry is None else [f"Symmetry: {symmetry if isinstance(symmetry, str) else symmetry.describe()}"]),
         "",
         f"| {'Model':32s} | Rigid Bodies | Degrees of Freedom |",
         f"|{'-' * 34}|--------------|--------------------|",

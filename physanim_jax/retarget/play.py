@@ -110,7 +110,8 @@ def make_episode(env: DReConEnv, networks, steps: int):
         state = env.reset_from(start, key)
 
         def one_step(state, command):
-            nxt = env.step(state, act(state.obs, None), inputs=command)
+            # An explicit zero push: playback never applies training's perturbations.
+            nxt = env.step(state, act(state.obs, None), jnp.zeros(3, jnp.float32), command)
             return nxt, (env.physics.qpos(nxt.physics), env.controller.pose(nxt.reference)[0], nxt.terminated)
 
         first = (env.physics.qpos(state.physics), env.controller.pose(state.reference)[0], jnp.zeros((), jnp.float32))

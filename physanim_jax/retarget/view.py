@@ -32,9 +32,12 @@ def _script_text(text: str) -> str:
     return text.replace("</", "<\\/")
 
 
-def view_data(result: PlayResult, title: str) -> dict:
+def view_data(result: PlayResult, title: str, reference_only: bool = False) -> dict:
     """What the viewer draws: each body collider's kind and size, and per frame each collider's
-    world pose (x, y, z, qw, qx, qy, qz) in both characters, the simulated root and the error (m)."""
+    world pose (x, y, z, qw, qx, qy, qz) in both characters, the simulated root and the error (m).
+    `reference_only`: a kinematic controller's preview (`physanim reference`): the simulated
+    character is hidden (its frames are the reference's) and the curve is `tracking_error` read
+    as the command velocity error (m/s)."""
     import mujoco
 
     model = result.ragdoll.model
@@ -62,8 +65,11 @@ def view_data(result: PlayResult, title: str) -> dict:
             "simulated_root": [round(float(v), 4) for v in sim[:3]],
             "error": round(float(result.tracking_error[t]), 5),
         })  # fmt: skip
+    curve = {"label": "command velocity error", "unit": "cm/s"} if reference_only else {"label": "tracking error", "unit": "cm"}
     return {
         "title": title,
+        "reference_only": reference_only,
+        "curve": curve,
         "fps": float(result.simulated.fps),
         "failed_at": result.failed_at,
         "geoms": [{"type": GEOM_KINDS[int(model.geom_type[g])], "size": [float(s) for s in model.geom_size[g]]} for g in geoms],
@@ -79,14 +85,14 @@ def check_html(out: str | os.PathLike) -> Path:
     return out
 
 
-def write_view(result: PlayResult, out: str | os.PathLike, title: str) -> Path:
-    """The viewer of `result` as one HTML file, written atomically."""
+def write_view(result: PlayResult, out: str | os.PathLike, title: str, reference_only: bool = False) -> Path:
+    """The viewer of `result` as one HTML file, written atomically (`view_data`'s `reference_only`)."""
     from physanim_jax.io import atomic_write_text
 
     out = check_html(out)
     page = (VIEWER / "viewer.html").read_text(encoding="utf-8")
     three = (VIEWER / "three.module.min.js").read_text(encoding="utf-8")
-    data = json.dumps(view_data(result, title), separators=(",", ":"))
+    data = json.dumps(view_data(result, title, reference_only), separators=(",", ":"))
     parts = {"TITLE": html.escape(title), "DATA": _script_text(data), "THREE": _script_text(three)}
     # One pass: the inlined texts are never searched for placeholders themselves.
     page = re.sub(r"__(TITLE|DATA|THREE)__", lambda m: parts[m.group(1)], page)

@@ -40,34 +40,42 @@ def check_output(out: str | os.PathLike) -> Path:
 
 def write_result(result: PlayResult, out: str | os.PathLike) -> list[Path]:
     """Write `result` at `out` (format by extension, see the module doc); the paths written."""
+    tracks = {"simulated": result.simulated, "reference": result.reference}
+    written = write_tracks(result.rig, tracks, out, extra={"simulated": {"tracking_error": result.tracking_error}})
+    if Path(out).suffix.lower() == ".bvh":
+        csv = Path(out).with_name(f"{Path(out).stem}_tracking_error.csv")
+        dt = 1.0 / result.simulated.fps
+        atomic_write_text(
+            csv,
+            "frame,time_s,tracking_error_m\n" + "".join(f"{i},{i * dt:.6f},{e:.6f}\n" for i, e in enumerate(result.tracking_error)),
+        )
+        written.append(csv)
+    return written
+
+
+def write_tracks(rig, tracks: dict, out: str | os.PathLike, extra: dict | None = None) -> list[Path]:
+    """Write clips of `rig` (track name -> Motion) at `out`: one USD stage or glTF file holding
+    every track (USD: `extra`'s time-sampled attributes per track), or BVH, which holds one
+    skeleton: the first track at OUT, each other at OUT_<name>.bvh. The paths written."""
     out = check_output(out)
     if out.suffix.lower() in USD_SUFFIXES:
         from physanim_jax.rig.usd import save_usd
 
-        save_usd(
-            result.rig,
-            {"simulated": result.simulated, "reference": result.reference},
-            out,
-            extra={"simulated": {"tracking_error": result.tracking_error}},
-        )
+        save_usd(rig, tracks, out, extra=extra or {})
         return [out]
     if out.suffix.lower() in GLTF_SUFFIXES:
         from physanim_jax.rig.gltf import save_gltf
 
-        save_gltf(result.rig, {"simulated": result.simulated, "reference": result.reference}, out, source=gltf_source(result.rig))
+        save_gltf(rig, tracks, out, source=gltf_source(rig))
         return [out]
     from physanim_jax.rig.bvh import save_bvh
 
-    ref = out.with_name(f"{out.stem}_reference.bvh")
-    csv = out.with_name(f"{out.stem}_tracking_error.csv")
-    save_bvh(result.rig, result.simulated, out)
-    save_bvh(result.rig, result.reference, ref)
-    dt = 1.0 / result.simulated.fps
-    atomic_write_text(
-        csv,
-        "frame,time_s,tracking_error_m\n" + "".join(f"{i},{i * dt:.6f},{e:.6f}\n" for i, e in enumerate(result.tracking_error)),
-    )
-    return [out, ref, csv]
+    written = []
+    for k, (name, motion) in enumerate(tracks.items()):
+        path = out if k == 0 else out.with_name(f"{out.stem}_{name}.bvh")
+        save_bvh(rig, motion, path)
+        written.append(path)
+    return written
 
 
 def gltf_source(rig) -> str | None:

@@ -28,6 +28,15 @@ class RigSource:
     """Extra clips of the same rig (required for a DeepMimic character)."""
     scale: float | None = None
     """Metres per file unit; None reads it from the file or guesses it from the height."""
+    mirror: bool = True
+    """Every clip also comes mirrored left for right (`<name>_mirror`, after the originals) for
+    playback, the state machine and the motion-matching database; the ragdoll's DoF and limits
+    are then taken over both, so it is symmetric. A rig without a left/right symmetry warns once
+    and goes on unmirrored (`rig.symmetry`: README, "Symmetry and mirrored clips")."""
+    symmetry: tuple[str, ...] = ()
+    """Left/right joint pairs "LEFT=RIGHT" for rigs whose joint names do not say their side
+    (`rig.symmetry.find_symmetry`), quoted on a command line: 'rig.symmetry=["Arm_1=Arm_2"]';
+    the pairs found from the names fill in the rest."""
 
 
 @dataclasses.dataclass(frozen=True)

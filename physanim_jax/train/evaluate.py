@@ -5,8 +5,13 @@ learning test and the learning-curve benchmark compare policies on the same star
 
 `make_tracking_evaluator`: a DReCon env's tracking figures, as `physanim evaluate` prints them and the
 training loop logs them at each checkpoint: the policy from evenly spaced start frames of every
-clip, for a horizon, optionally pushed; per clip, survival and the tracking errors averaged over
-the frames each episode survives.
+clip, for a horizon, optionally pushed (at each of a list of forces); per clip, survival and the
+tracking errors averaged over the frames each episode survives, and per push force the pushed
+survival and recovery time.
+
+Neither applies training's perturbations (`EnvConfig.perturbation`): every step passes its own
+push (zero when unpushed), which replaces them, so the nominal ragdoll is simulated and the
+figures stay comparable between runs trained with and without perturbations.
 """
 
 from __future__ import annotations
@@ -82,16 +87,45 @@ class EvalConfig:
     """Start frames per clip, evenly spaced from the clip's first frame."""
     horizon_seconds: float = 10.0
     """Episode length; a clip that ends sooner ends its episode as a success."""
-    push_newtons: float = 0.0
-    """Also play every start with horizontal torso pushes of this force (0: no pushed episodes)."""
+    push_newtons: tuple[float, ...] = ()
+    """Also play every start with horizontal torso pushes of each of these forces (N; a single
+    number is one force; empty or 0: no pushed episodes). Every force pushes in the same
+    directions at the same times, so the figures compare forces, not draws."""
     push_every_seconds: float = 2.0
     """A push starts this often (the first after one period)..."""
     push_seconds: float = 0.2
     """...and lasts this long, in a random horizontal direction."""
 
     def __post_init__(self):
-        if self.starts < 1 or not self.horizon_seconds > 0 or self.push_newtons < 0:
-            raise ValueError("evaluation needs starts >= 1, horizon_seconds > 0 and push_newtons >= 0")
+        pushes = self.push_newtons
+        pushes = (pushes,) if isinstance(pushes, (int, float)) else tuple(pushes)
+        try:
+            pushes = tuple(float(f) for f in pushes)
+        except (TypeError, ValueError):
+            raise ValueError(f"push forces must be numbers (newtons), got {self.push_newtons!r}") from None
+        if pushes == (0.0,):
+            pushes = ()
+        bad = [f for f in pushes if not (math.isfinite(f) and f > 0)]
+        if bad:
+            raise ValueError(f"push forces must be finite and above 0 newtons (a lone 0: no pushes), got {bad[0]!r}")
+        if len(set(pushes)) != len(pushes):
+            raise ValueError(f"push forces must differ from each other, got {list(pushes)}")
+        object.__setattr__(self, "push_newtons", pushes)
+        if self.starts < 1 or not self.horizon_seconds > 0:
+            raise ValueError("evaluation needs starts >= 1 and horizon_seconds > 0")
+        if not (self.push_every_seconds > 0 and self.push_seconds > 0):
+            raise ValueError("evaluation needs push_every_seconds > 0 and push_seconds > 0")
+
+
+def parse_pushes(text: str) -> tuple[float, ...]:
+    """`--push`'s value: one force or a comma-separated list of forces in newtons ("100",
+    "50,100,200,300"); "0" is no pushes. Raises ValueError naming the bad item."""
+    items = [t.strip() for t in str(text).split(",")]
+    try:
+        forces = tuple(float(t) for t in items)
+    except ValueError:
+        raise ValueError(f"--push takes newtons, one number or a comma-separated list such as 50,100,200; got {text!r}") from None
+    return EvalConfig(push_newtons=forces).push_newtons
 
 
 def start_states(library: ClipLibrary, starts: int) -> PlaybackState:
@@ -125,16 +159,61 @@ def tracking_errors(env, state) -> dict:
     return out
 
 
-def push_forces(key: jax.Array, num_envs: int, steps: int, dt: float, config: EvalConfig) -> jax.Array:
-    """[steps, num_envs, 3] the push schedule: `push_newtons` in a random horizontal direction
-    (one per push and env) for `push_seconds` every `push_every_seconds`, zero in between."""
-    period = max(int(round(config.push_every_seconds / dt)), 1)
-    length = max(int(round(config.push_seconds / dt)), 1)
+def push_timing(dt: float, config: EvalConfig) -> tuple[int, int]:
+    """(period, length) of the push schedule in control steps: push k (k >= 1) acts during
+    steps k * period .. k * period + length - 1."""
+    return max(int(round(config.push_every_seconds / dt)), 1), max(int(round(config.push_seconds / dt)), 1)
+
+
+def push_forces(key: jax.Array, num_envs: int, steps: int, dt: float, config: EvalConfig, newtons: float | None = None) -> jax.Array:
+    """[steps, num_envs, 3] the push schedule: `newtons` (default: the first of
+    `push_newtons`) in a random horizontal direction (one per push and env, drawn from `key`
+    alone, so every force pushes the same way) for `push_seconds` every `push_every_seconds`
+    (`push_timing`), zero in between."""
+    newtons = (config.push_newtons[0] if config.push_newtons else 0.0) if newtons is None else newtons
+    period, length = push_timing(dt, config)
     t = np.arange(steps)
     on = ((t % period) < length) & (t >= period)
     angle = jax.random.uniform(key, (steps // period + 1, num_envs), maxval=2.0 * jnp.pi)[t // period]
-    force = config.push_newtons * jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros_like(angle)], axis=-1)
+    force = newtons * jnp.stack([jnp.cos(angle), jnp.sin(angle), jnp.zeros_like(angle)], axis=-1)
     return force * jnp.asarray(on, jnp.float32)[:, None, None]
+
+
+RECOVERY_MARGIN_CM = 2.0
+"""A pushed episode has recovered once its position error is back under its unpushed mean (the
+same start, not pushed) plus this."""
+
+
+def push_recovery(position: np.ndarray, alive: np.ndarray, failed: np.ndarray, baseline: np.ndarray, timing: tuple[int, int], dt: float) -> dict:
+    """Recovery from each push of pushed episodes (host side): `position` [T, E] error (m),
+    `alive`, `failed` [T, E] as `make_tracking_rollout` returns them, `baseline` [E] each
+    episode's unpushed mean error (m), `timing` (`push_timing`). A push counts when its episode
+    is alive as it starts; it recovers at the first frame from its last pushed step on whose
+    error is under baseline + `RECOVERY_MARGIN_CM`, before the next push starts. It never
+    recovers when the episode falls first or stays above that until the next push; a push whose
+    window the horizon or the clip's end cuts short before it recovers is not counted. Returns
+    {"recovery_seconds": mean over pushes that recover (None if none), "never_recovered": share
+    of counted pushes (None if none), "counted": pushes counted}."""
+    period, length = timing
+    steps = position.shape[0]
+    threshold = baseline + RECOVERY_MARGIN_CM / 100.0
+    times, never = [], 0
+    for start in range(period, steps, period):
+        end = min(start + length - 1, steps - 1)  # the frame after the push's last step
+        stop = min(start + period, steps)  # the next push's first step (exclusive)
+        pushed = alive[start - 1] > 0
+        ok = (alive[end:stop] > 0) & (position[end:stop] < threshold)
+        recovered = ok.any(0)
+        fell = failed[start:stop].sum(0) > 0
+        full = stop == start + period
+        times += list(np.argmax(ok, axis=0)[pushed & recovered] * dt)
+        never += int(np.sum(pushed & ~recovered & (fell | (full & (alive[stop - 1] > 0)))))
+    counted = len(times) + never
+    return {
+        "recovery_seconds": float(np.mean(times)) if times else None,
+        "never_recovered": never / counted if counted else None,
+        "counted": counted,
+    }
 
 
 def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable | None = None, inputs: np.ndarray | None = None) -> Callable:
@@ -171,9 +250,14 @@ def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable
     return jax.jit(rollout, static_argnums=0)
 
 
-def summarise(frames: dict, clip_of: np.ndarray, names: Sequence[str], dt: float, pushed: dict | None = None) -> dict:
-    """Per clip figures from per-frame arrays [steps, E] (host side, NumPy); see `evaluate_tracking`."""
+def summarise(
+    frames: dict, clip_of: np.ndarray, names: Sequence[str], dt: float, pushed: dict | None = None, timing: tuple[int, int] | None = None
+) -> dict:
+    """Per clip figures from per-frame arrays [steps, E] (host side, NumPy); see
+    `make_tracking_evaluator`. pushed: {newtons: the same starts' frames pushed}, in the order
+    reported; timing: their `push_timing` (for the recovery times)."""
     frames = {k: np.asarray(v, np.float64) for k, v in frames.items()}
+    pushed = {f: {k: np.asarray(v, np.float64) for k, v in p.items()} for f, p in (pushed or {}).items()}
     alive = frames["alive"]
     out = {}
     for c, name in enumerate(names):
@@ -201,10 +285,16 @@ def summarise(frames: dict, clip_of: np.ndarray, names: Sequence[str], dt: float
                 "max": float(100.0 * (root * a).max()) if a.any() else math.nan,
             },
             "push_survival": None,
+            "pushes": None,
             "command": None,
         }
-        if pushed is not None:
-            row["push_survival"] = float(1.0 - np.asarray(pushed["failed"], np.float64)[:, cols].sum(0).mean())
+        if pushed:
+            baseline = per_episode("position", 1.0)
+            row["pushes"] = []
+            for newtons, p in pushed.items():
+                recovery = push_recovery(p["position"][:, cols], p["alive"][:, cols], p["failed"][:, cols], baseline, timing, dt)
+                row["pushes"].append({"newtons": float(newtons), "survival": float(1.0 - p["failed"][:, cols].sum(0).mean())} | recovery)
+            row["push_survival"] = row["pushes"][0]["survival"]
         if "desired_velocity" in frames:
             row["command"] = command_errors({k: frames[k][:, cols] for k in COMMAND_KEYS}, a, round(COMMAND_WINDOW_SECONDS / dt))
         out[name] = row
@@ -260,7 +350,9 @@ def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callab
     survival (fraction that reach the horizon or the clip end without failing), seconds_survived
     {mean, min}, position_error_cm {mean, p95} (all ragdoll bodies, sim vs reference, world
     frame), joint_error_deg {mean} (hinge angles), root_drift_cm {mean, max} (horizontal),
-    push_survival (survival of the same starts pushed; None without pushes), command
+    pushes (None without pushes, else per force of `push_newtons`, in order: newtons, survival
+    of the same starts pushed, recovery_seconds, never_recovered and counted as `push_recovery`
+    gives them), push_survival (the first force's survival; None without pushes), command
     (`command_errors`, for a controller with inputs; else None). `joystick`: the controller's
     input in every episode (None: its random input, seeded by `seed`). Means are over episodes
     of each episode's mean over the frames it survives; p95 over all those frames.
@@ -274,11 +366,11 @@ def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callab
     def evaluate(act, params, seed: int = 0):
         key = jax.random.key(seed)
         frames = jax.device_get(rollout(act, params, key, None))
-        pushed = None
-        if config.push_newtons > 0:
-            pushes = push_forces(jax.random.fold_in(key, 1), clip_of.shape[0], steps, dt, config)
-            pushed = jax.device_get(rollout(act, params, key, pushes))
-        return summarise(frames, clip_of, env.clip_names, dt, pushed)
+        pushed = {}
+        for newtons in config.push_newtons:  # one compiled rollout: the forces are an argument
+            pushes = push_forces(jax.random.fold_in(key, 1), clip_of.shape[0], steps, dt, config, newtons)
+            pushed[newtons] = jax.device_get(rollout(act, params, key, pushes))
+        return summarise(frames, clip_of, env.clip_names, dt, pushed, push_timing(dt, config))
 
     return evaluate
 
@@ -301,22 +393,49 @@ CLIP_COLUMNS = (
     ("pos err cm (mean/p95)", lambda r: f"{r['position_error_cm']['mean']:.1f}/{r['position_error_cm']['p95']:.1f}"),
     ("joint err deg", lambda r: f"{r['joint_error_deg']['mean']:.1f}"),
     ("root drift cm (mean/max)", lambda r: f"{r['root_drift_cm']['mean']:.1f}/{r['root_drift_cm']['max']:.1f}"),
-    ("push survival", lambda r: "-" if r["push_survival"] is None else f"{100 * r['push_survival']:.0f}%"),
+    ("push survival", lambda r: "-"),  # replaced by one column per force when there were pushes
     ("vel err m/s (sim/ref)", lambda r: "-" if r["command"] is None else "{simulated:.2f}/{reference:.2f}".format(**r["command"]["velocity_error_m_s"])),
     ("heading err deg (sim/ref)", lambda r: "-" if r["command"] is None else "{simulated:.0f}/{reference:.0f}".format(**r["command"]["heading_error_deg"])),
 )
 
 
+def _percent(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def push_columns(clips: dict) -> list:
+    """One table column per push force: survival / mean recovery seconds / share never recovered."""
+    forces = [p["newtons"] for p in (next(iter(clips.values()), {}).get("pushes") or [])]
+
+    def cell(i):
+        def f(r):
+            p = r["pushes"][i]
+            recovery = "-" if p["recovery_seconds"] is None else f"{p['recovery_seconds']:.1f}"
+            return f"{_percent(p['survival'])}/{recovery}/{_percent(p['never_recovered'])}"
+
+        return f
+
+    return [(f"push {n:g} N (surv/rec s/never)", cell(i)) for i, n in enumerate(forces)]
+
+
 def format_table(clips: dict) -> str:
-    """The per-clip figures of a tracking evaluation as a plain-text table, one row per clip."""
-    header = ["clip", "starts", *(name for name, _ in CLIP_COLUMNS)]
-    rows = [[name, str(r["starts"]), *(f(r) for _, f in CLIP_COLUMNS)] for name, r in clips.items()]
+    """The per-clip figures of a tracking evaluation as a plain-text table, one row per clip;
+    with pushes, a column per force (survival / mean recovery time / share that never recovered)."""
+    pushes = push_columns(clips)
+    columns = [c for c in CLIP_COLUMNS if not (pushes and c[0] == "push survival")]
+    at = next(i for i, c in enumerate(CLIP_COLUMNS) if c[0] == "push survival")
+    columns[at:at] = pushes
+    header = ["clip", "starts", *(name for name, _ in columns)]
+    rows = [[name, str(r["starts"]), *(f(r) for _, f in columns)] for name, r in clips.items()]
     widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in [header, *rows])
 
 
 def flat_metrics(clips: dict) -> dict:
-    """Tracking figures as `eval/<figure>` training metrics: means over clips (the curve a run logs)."""
+    """Tracking figures as `eval/<figure>` training metrics: means over clips (the curve a run
+    logs). eval/push_survival is the first push force's (the one force before lists existed); each
+    force also gets eval/push_survival_<N>N, eval/push_recovery_s_<N>N (NaN when no push
+    recovered) and eval/push_never_recovered_<N>N."""
     figures = {
         "eval/survival": lambda r: r["survival"],
         "eval/seconds_survived": lambda r: r["seconds_survived"]["mean"],
@@ -328,6 +447,14 @@ def flat_metrics(clips: dict) -> dict:
     pushed = [r["push_survival"] for r in clips.values() if r["push_survival"] is not None]
     if pushed:
         out["eval/push_survival"] = float(np.mean(pushed))
+    forces = [r["pushes"] for r in clips.values() if r.get("pushes")]
+    for i, first in enumerate(forces[0] if forces else []):
+        n = f"{first['newtons']:g}N"
+        values = lambda key: [np.nan if f[i][key] is None else f[i][key] for f in forces]  # noqa: E731
+        out[f"eval/push_survival_{n}"] = float(np.mean(values("survival")))
+        for key, name in (("recovery_seconds", "push_recovery_s"), ("never_recovered", "push_never_recovered")):
+            v = values(key)
+            out[f"eval/{name}_{n}"] = float(np.nanmean(v)) if np.isfinite(v).any() else math.nan
     commanded = [r["command"] for r in clips.values() if r["command"] is not None]
     if commanded:
         out["eval/velocity_error_m_s"] = float(np.nanmean([c["velocity_error_m_s"]["simulated"] for c in commanded]))

@@ -30,6 +30,7 @@ from physanim_jax.io import atomic_write_text
 from physanim_jax.ragdoll.builder import build_ragdoll
 from physanim_jax.rig.loaders import load
 from physanim_jax.rig.skeleton import Motion, Rig
+from physanim_jax.rig.symmetry import Symmetry, with_mirrors
 from physanim_jax.train.config import TrainConfig, to_dict
 from physanim_jax.train.evaluate import EvalConfig, flat_metrics, make_tracking_evaluator, policy_actor
 from physanim_jax.train.metrics import EngineLog, MetricsLogger, Progress
@@ -37,9 +38,19 @@ from physanim_jax.train.ppo import TrainState, make_trainer, state_shardings
 
 
 def load_source(config: TrainConfig) -> tuple[Rig, list[Motion]]:
-    """The rig and clips `config.rig` names (the bundled CMU walk when its path is None)."""
+    """The rig and clips `config.rig` names (the bundled CMU walk when its path is None),
+    followed by their mirrors when `config.rig.mirror` (see `load_source_symmetry`)."""
+    rig, motions, _ = load_source_symmetry(config)
+    return rig, motions
+
+
+def load_source_symmetry(config: TrainConfig) -> tuple[Rig, list[Motion], Symmetry | None]:
+    """`load_source` and the rig's left/right symmetry (None with `rig.mirror` off, or when the
+    rig has none: then one warning on stderr and no mirrored clips)."""
     src = config.rig
-    return load(src.path or DEFAULT_CHARACTER, src.motions, scale=src.scale)
+    rig, motions = load(src.path or DEFAULT_CHARACTER, src.motions, scale=src.scale)
+    motions, symmetry = with_mirrors(rig, motions, src.mirror, src.symmetry)
+    return rig, motions, symmetry
 
 
 def make_env(config: TrainConfig, rig: Rig, motions: Sequence[Motion]) -> DReConEnv:

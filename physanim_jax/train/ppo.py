@@ -33,7 +33,9 @@ from physanim_jax.train.config import PPOConfig
 class TrainState(struct.PyTreeNode):
     """Everything a run needs to continue exactly: learned parameters, Adam's moments and step
     count (which drives the learning-rate schedule), the observation statistics, every
-    environment's state, the running episode tallies, the key, and the iteration counter."""
+    environment's state, the running episode tallies, the key, the iteration counter, and the
+    failure-weighted start statistics (`env.starts.StartStats`, shared by every environment;
+    None when the env has no `start_sampler`), so checkpoints resume them exactly."""
 
     params: nets.Params
     opt_state: Any
@@ -43,6 +45,7 @@ class TrainState(struct.PyTreeNode):
     episode_length: jax.Array
     key: jax.Array
     iteration: jax.Array
+    start_stats: Any = None
 
 
 class Trainer(NamedTuple):
@@ -67,6 +70,8 @@ class Transition(NamedTuple):
     metrics: dict
     episode_return: jax.Array
     episode_length: jax.Array
+    start_bin: Any = None
+    """[B] the start sampler's bin each environment stepped from (None without a sampler)."""
 
 
 def make_optimizer(config: PPOConfig, num_iterations: int) -> optax.GradientTransformation:
@@ -121,8 +126,13 @@ def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
 
 
 def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
-    """PPO on `env` (an unbatched `base.Env`, such as `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length."""
+    """PPO on `env` (an unbatched `base.Env`, such as `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length.
+
+    An env with a `start_sampler` (`DReConEnv` with `env.failure_starts` on) restarts its
+    episodes from the sampler's failure-weighted distribution, computed from `TrainState.start_stats`
+    at the start of each iteration, and the iteration's steps and failures update those statistics."""
     batched = Batched(AutoReset(env))
+    sampler = getattr(env, "start_sampler", None)
     networks = nets.make_networks(env.observation_size, env.action_size, config)
     optimizer = make_optimizer(config, num_iterations)
     mesh = make_mesh(config.num_envs)
@@ -140,14 +150,15 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
             episode_length=jnp.zeros(B, jnp.float32),
             key=key,
             iteration=jnp.zeros((), jnp.int32),
+            start_stats=None if sampler is None else sampler.init(),
         )
 
-    def rollout(ts: TrainState, key):
+    def rollout(ts: TrainState, key, start_weights=None):
         def one_step(carry, k):
             env_state, ep_ret, ep_len = carry
             mean, log_std = networks.policy(ts.params, ts.normalizer, env_state.obs)
             action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
-            nxt = batched.step(env_state, action)
+            nxt = batched.step(env_state, action, start_weights)
             ep_ret = ep_ret + nxt.reward
             ep_len = ep_len + 1.0
             transition = Transition(
@@ -160,6 +171,7 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
                 metrics=nxt.metrics,
                 episode_return=ep_ret,
                 episode_length=ep_len,
+                start_bin=None if sampler is None else jax.vmap(env.start_bin)(env_state),
             )
             keep = 1.0 - nxt.done
             return (nxt, ep_ret * keep, ep_len * keep), transition
@@ -183,7 +195,8 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
 
     def iterate(ts: TrainState):
         key, k_roll, k_sgd = jax.random.split(ts.key, 3)
-        (env_state, ep_ret, ep_len), tr = rollout(ts, k_roll)
+        start_weights = None if sampler is None else sampler.weights(ts.start_stats)
+        (env_state, ep_ret, ep_len), tr = rollout(ts, k_roll, start_weights)
         # The update trains the policy that collected the rollout, normaliser included; the
         # rollout's statistics are merged only afterwards, so a moving normaliser never shows
         # up as a policy step (KL, clip fraction) nor trips the adaptive step size.
@@ -200,11 +213,16 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
         carry, loss_metrics = jax.lax.scan(lambda c, k: epoch(c, k, data), carry, jax.random.split(k_sgd, config.num_epochs))
         params, opt_state, _ = carry
         norm = normalizer.update(norm, tr.obs) if config.normalize_observations else norm
+        extra = {}
+        start_stats = ts.start_stats
+        if sampler is not None:
+            start_stats = sampler.update(start_stats, tr.start_bin, tr.termination)
+            extra = {"starts/max_probability": jnp.max(start_weights)}  # the most-weighted bin's share of the resets
         new = ts.replace(
             params=params, opt_state=opt_state, normalizer=norm, env_state=env_state, episode_return=ep_ret, episode_length=ep_len,
-            key=key, iteration=ts.iteration + 1,
+            key=key, iteration=ts.iteration + 1, start_stats=start_stats,
         )  # fmt: skip
-        return new, rollout_metrics(tr, values, target) | jax.tree.map(jnp.mean, loss_metrics) | {
+        return new, rollout_metrics(tr, values, target) | jax.tree.map(jnp.mean, loss_metrics) | extra | {
             "policy/std": jnp.mean(jnp.exp(params.policy.log_std))
         }
 
@@ -223,7 +241,9 @@ def rollout_metrics(tr: Transition, values: jax.Array, targets: jax.Array) -> di
     """Per-iteration diagnostics from a [T, B] rollout: the mean reward and each logged env
     metric (reward terms, termination and truncation flags, per step), finished episodes'
     mean return and length (NaN when none finished), the termination rate (failures per
-    step), and the value function's explained variance."""
+    step), and the value function's explained variance. Env metrics named "episode/..." (e.g.
+    the pushes an episode received) are means over the episodes that finished, read at their
+    last step."""
     done = tr.termination + tr.truncation
     finished = jnp.sum(done)
     per_episode = lambda x: jnp.where(finished > 0, jnp.sum(x * done) / jnp.maximum(finished, 1.0), jnp.nan)
@@ -236,4 +256,4 @@ def rollout_metrics(tr: Transition, values: jax.Array, targets: jax.Array) -> di
         "episode/count": finished,
         "value/explained_variance": jnp.where(var > 0, 1.0 - jnp.var(targets - values) / jnp.maximum(var, 1e-12), jnp.nan),
     }
-    return out | {k: jnp.mean(v) for k, v in tr.metrics.items()}
+    return out | {k: per_episode(v) if k.startswith("episode/") else jnp.mean(v) for k, v in tr.metrics.items()}

@@ -38,7 +38,7 @@ def test_evaluate_reports_how_well_the_command_is_followed(run, joystick, tmp_pa
     assert main(["evaluate", str(run), "--starts", "2", "--horizon", "2", "--joystick", str(joystick), "--out", str(out)]) == 0
     assert "vel err m/s" in capsys.readouterr().out
     clips = json.loads(out.read_text())["clips"]
-    assert set(clips) == set(CLIPS)
+    assert set(clips) == {*CLIPS, *(f"{c}_mirror" for c in CLIPS)}  # rig.mirror
     for row in clips.values():
         for figure in ("velocity_error_m_s", "heading_error_deg"):
             assert set(row["command"][figure]) == {"simulated", "reference"}

@@ -43,8 +43,10 @@ def make_rollout(db, steps, envs, scripted=False):
 
     def one(state, cmd):
         nxt = matching_step(db, state, cmd)
-        natural = playback_step(db.library, state.playback)
-        jumped = (nxt.playback.clip != natural.clip) | (nxt.playback.frame != natural.frame)
+        # Rate warping plays 0, 1 or 2 frames a step: any of those is the clip's natural order.
+        once = playback_step(db.library, state.playback)
+        natural = [state.playback, once, playback_step(db.library, once)]
+        jumped = (nxt.playback.clip != state.playback.clip) | ~jnp.any(jnp.stack([nxt.playback.frame == n.frame for n in natural]))
         raw = playback_pose(db.library, nxt.playback)[0]
         return nxt, (matching_pose(db, nxt)[0], raw, nxt.playback.clip, jumped, nxt.command.direction, nxt.playback.frame)
 
@@ -67,9 +69,8 @@ def test_database_holds_normalised_features_of_every_frame(setup):
     valid = np.asarray(db.candidate)
     f = np.asarray(db.features)[valid]
     np.testing.assert_allclose(f.mean(0), 0.0, atol=1e-4)
-    weights = dict(foot_position=0.75, foot_velocity=1.0, hip_velocity=1.0, trajectory_position=1.0, trajectory_direction=1.5)
     for name, a, b in db.groups:
-        np.testing.assert_allclose(f[:, a:b].std(0).mean(), weights[name], rtol=1e-3)
+        np.testing.assert_allclose(f[:, a:b].std(0).mean(), getattr(db.config, f"{name}_weight"), rtol=1e-3)
 
 
 def test_query_equal_to_a_frame_returns_that_frame(setup):
@@ -77,15 +78,18 @@ def test_query_equal_to_a_frame_returns_that_frame(setup):
     clips, frames = np.nonzero(np.asarray(db.candidate))
     other = (clips + 1) % len(CLIPS)  # playing another clip: nothing excluded near the target
     q = db.features[clips, frames]
-    found = jax.jit(jax.vmap(lambda q, c: search(db, q, c, jnp.int32(0), jnp.bool_(False))))(q, other)
+    # At a command of the frame's own speed rate warping plays it at rate 1: its features as stored.
+    speed = db.speed[clips, frames]
+    found = jax.jit(jax.vmap(lambda q, c, v: search(db, q, c, jnp.int32(0), jnp.bool_(False), v)))(q, other, speed)
     np.testing.assert_array_equal(found[0], clips)
     np.testing.assert_array_equal(found[1], frames)
     assert bool(found[2].all())
+    np.testing.assert_allclose(found[3], 1.0)
     # Staying on the playing frame wins when it matches as well as anything can.
-    c, f, switched = search(db, db.features[1, 5], jnp.int32(1), jnp.int32(5), jnp.bool_(False))
+    c, f, switched, _ = search(db, db.features[1, 5], jnp.int32(1), jnp.int32(5), jnp.bool_(False), db.speed[1, 5])
     assert (int(c), int(f), bool(switched)) == (1, 5, False)
     # Frames near the playing one are never candidates: the query of frame 7 from frame 5 jumps elsewhere.
-    c, f, _ = search(db, db.features[1, 7], jnp.int32(1), jnp.int32(5), jnp.bool_(True))
+    c, f, _, _ = search(db, db.features[1, 7], jnp.int32(1), jnp.int32(5), jnp.bool_(True), db.speed[1, 7])
     assert int(c) != 1 or abs(int(f) - 5) > db.exclude_window
 
 
@@ -215,13 +219,15 @@ def test_a_run_to_walk_transition_brakes_gradually(setup):
         state = step(state, command(0.0, 1.0, local=True))
         velocity.append(np.asarray(matching_pose(db, state)[1][:2]))
     assert int(state.playback.clip) != run
-    # The root's velocity averaged over a stride (0.4 s) changes by at most 5 m/s^2 and never
-    # drops below walking pace: the pose spring alone braked 3.5 -> 0.3 m/s within 0.1 s.
+    # The root's velocity averaged over a stride (0.4 s) changes by at most 6.5 m/s^2 and never
+    # drops below walking pace: the pose spring alone braked 3.5 -> 0.3 m/s within 0.1 s (about
+    # 30 m/s^2). Planted feet brake through the stance foot: 5.8 m/s^2, against 2.9 when the
+    # faded root velocity offset let the feet skate instead.
     window = 12
     mean = np.stack([np.convolve(v, np.ones(window) / window, "valid") for v in np.transpose(velocity)], -1)
     braking = np.linalg.norm(mean[6:] - mean[:-6], axis=-1) / (6 * DT)
     speed = np.linalg.norm(velocity, axis=-1)
-    assert braking.max() < 5.0 and speed.min() > 0.5, (braking.max(), speed.min())
+    assert braking.max() < 6.5 and speed.min() > 0.5, (braking.max(), speed.min())
     assert np.linalg.norm(mean[-1]) < 1.5  # and it does reach a walk
 
 

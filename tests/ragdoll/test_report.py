@@ -5,6 +5,7 @@ import pytest
 from physanim_jax.env import DReConEnv, EnvConfig
 from physanim_jax.env.observations import OBSERVATIONS
 from physanim_jax.ragdoll.report import format_report, observation_size
+from physanim_jax.rig.symmetry import find_symmetry
 
 OBSERVED = ("Hips", "Head", "LeftAnkle")  # not the default six
 
@@ -33,3 +34,14 @@ def test_report_default_bodies(cmu):
 def test_unknown_observed_body_is_named(cmu):
     with pytest.raises(ValueError, match="'Tail'"):
         format_report(cmu.ragdoll, cmu.motions, "drecon", ("Hips", "Tail"))
+
+
+def test_report_symmetry_line(deepmimic):
+    """One line under the title: the pairs and the plane, or why there are none; none asked: no line."""
+    lines = format_report(deepmimic.ragdoll, deepmimic.motions, symmetry=find_symmetry(deepmimic.rig)).splitlines()
+    assert lines[1] == (
+        "Symmetry: 6 pairs (left_hip/right_hip, left_knee/right_knee, left_ankle/right_ankle, "
+        "left_shoulder/right_shoulder, left_elbow/right_elbow, left_wrist/right_wrist), plane normal (0, 1, 0)"
+    )
+    assert format_report(deepmimic.ragdoll, deepmimic.motions, symmetry="none found").splitlines()[1] == "Symmetry: none found"
+    assert "Symmetry" not in format_report(deepmimic.ragdoll, deepmimic.motions)

@@ -36,29 +36,52 @@ def uninterrupted(tmp_path_factory):
     return train(tiny_config(iterations=4), run)
 
 
-def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
-    config = tiny_config(iterations=4)
+def assert_resume_equals_uninterrupted(config: TrainConfig, uninterrupted, run_dir: Path):
+    """Train `config` (4 iterations) in `run_dir`, crash after the third, resume: the final
+    state and every logged metric equal the `uninterrupted` run's (same config) bit for bit."""
 
     def crash_after_third(steps, metrics, state):
         if steps == 3 * BATCH:
             raise Interrupt
 
     with pytest.raises(Interrupt):
-        train(config, tmp_path, on_iteration=crash_after_third)
-    assert Checkpointer(tmp_path / "checkpoints").latest_step() == 2 * BATCH
-    assert [r["step"] for r in read_metrics(tmp_path)] == [BATCH, 2 * BATCH, 3 * BATCH]
+        train(config, run_dir, on_iteration=crash_after_third)
+    assert Checkpointer(run_dir / "checkpoints").latest_step() == 2 * BATCH
+    assert [r["step"] for r in read_metrics(run_dir)] == [BATCH, 2 * BATCH, 3 * BATCH]
 
-    resumed = train(config, tmp_path)
+    resumed = train(config, run_dir)
     # The whole state (parameters, Adam, normaliser, every environment, keys) is bit-identical.
     for a, b in zip(leaves(uninterrupted.state), leaves(resumed.state), strict=True):
         np.testing.assert_array_equal(a, b)
-    rows = read_metrics(tmp_path)
+    rows = read_metrics(run_dir)
     assert [r["step"] for r in rows] == [BATCH * i for i in (1, 2, 3, 4)]
     reference = read_metrics(uninterrupted.run_dir)
     for mine, theirs in zip(rows, reference, strict=True):
         for k, v in theirs.items():
             if not k.startswith("perf/") and k != "time":
                 assert mine[k] == v or (np.isnan(mine[k]) and np.isnan(v)), k
+    return resumed
+
+
+def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
+    assert_resume_equals_uninterrupted(tiny_config(iterations=4), uninterrupted, tmp_path)
+
+
+def test_perturbations_and_failure_weighted_starts_resume_exactly(tmp_path):
+    """Training's perturbations (each env's push state, key and model factors) and the start
+    sampler's statistics are part of the training state: saved, restored, continued."""
+    from physanim_jax.env.config import FailureStartConfig, PerturbationConfig
+
+    config = tiny_config(iterations=4)
+    env = dataclasses.replace(config.env, perturbation=PerturbationConfig(), failure_starts=FailureStartConfig(enabled=True))
+    config = dataclasses.replace(config, env=env)
+    uninterrupted = train(config, tmp_path / "uninterrupted")
+    stats = uninterrupted.state.start_stats
+    assert float(np.sum(stats.visits)) > 0 and float(np.sum(stats.failures)) > 0
+    assert uninterrupted.state.env_state.perturbation.scales.mass.shape[0] == config.ppo.num_envs
+    resumed = assert_resume_equals_uninterrupted(config, uninterrupted, tmp_path / "resumed")
+    np.testing.assert_array_equal(np.asarray(resumed.state.start_stats.failures), np.asarray(stats.failures))
+    assert 0 < read_metrics(tmp_path / "resumed")[-1]["starts/max_probability"] <= 1
 
 
 def test_checkpoint_contents_and_keep(uninterrupted):

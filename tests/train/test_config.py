@@ -48,7 +48,7 @@ def test_to_dict_is_plain():
     assert set(d) == {"rig", "ragdoll", "env", "ppo", "experiment"}
     assert d["ppo"]["policy_hidden"] == [256, 256]
     assert d["env"]["reward_config"]["pos_scale"] == 7.37
-    assert d["rig"] == {"path": None, "motions": [], "scale": None}
+    assert d["rig"] == {"path": None, "motions": [], "scale": None, "mirror": True, "symmetry": []}
     assert isinstance(d["ragdoll"]["prune"], list)
     assert json.loads(json.dumps(d)) == d
 
@@ -61,7 +61,7 @@ def test_defaults_round_trip():
 
 def test_modified_round_trip_restores_tuples():
     config = TrainConfig(
-        rig=RigSource(path="walk.bvh", motions=("run.bvh", "jump.bvh"), scale=0.01),
+        rig=RigSource(path="walk.bvh", motions=("run.bvh", "jump.bvh"), scale=0.01, mirror=False, symmetry=("Hand_a=Hand_b",)),
         ragdoll=RagdollConfig(prune=("finger",), keep=("LeftHand",), omega=30.0),
         env=EnvConfig(reward_config=RewardConfig(pos_scale=3.5), observed_bodies=("Hips", "Head"), episode_steps=300),
         ppo=PPOConfig(num_envs=64, policy_hidden=(64, 32, 16), value_hidden=(128,), activation="tanh", lr_schedule="constant"),
@@ -74,6 +74,7 @@ def test_modified_round_trip_restores_tuples():
     paths = dict(_tuple_fields(back))
     assert {
         "rig.motions",
+        "rig.symmetry",
         "ragdoll.prune",
         "ragdoll.keep",
         "env.observed_bodies",

@@ -14,9 +14,20 @@ import pytest
 
 from physanim_jax.cli import main
 from physanim_jax.checkpoints.policy import load_policy
-from physanim_jax.train.evaluate import EvalConfig, make_tracking_evaluator, push_forces, start_states, zero_actor
+from physanim_jax.train.evaluate import (
+    EvalConfig,
+    flat_metrics,
+    format_table,
+    make_tracking_evaluator,
+    parse_pushes,
+    policy_actor,
+    push_forces,
+    push_recovery,
+    start_states,
+    zero_actor,
+)
 
-FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival", "command"}
+FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival", "pushes", "command"}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +53,7 @@ def replay(env):
 
 def test_evaluate_command_writes_the_schema(trained_run, tmp_path, capsys):
     out = tmp_path / "evaluation.json"
-    assert main(["evaluate", str(trained_run), "--starts", "3", "--horizon", "0.5", "--push", "50", "--out", str(out)]) == 0
+    assert main(["evaluate", str(trained_run), "--starts", "3", "--horizon", "0.5", "--push", "50,100", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     result = json.loads(out.read_text())
     assert result["policy"] == "trained" and result["step"] == 256
@@ -53,6 +64,51 @@ def test_evaluate_command_writes_the_schema(trained_run, tmp_path, capsys):
         assert all(math.isfinite(v) and v >= 0 for v in row[figure].values()), figure
     assert 0 <= row["survival"] <= 1 and 0 <= row["push_survival"] <= 1
     assert 0 < row["seconds_survived"]["min"] <= row["seconds_survived"]["mean"] <= 0.5 + 1e-6
+    assert [p["newtons"] for p in row["pushes"]] == [50.0, 100.0] and row["push_survival"] == row["pushes"][0]["survival"]
+    assert result["config"]["push_newtons"] == [50.0, 100.0]
+    assert "push 50 N" in printed and "push 100 N" in printed
+
+
+@pytest.mark.parametrize("value", ["nan", "50,-1", "abc", "100,100", "inf"])
+def test_bad_push_forces_are_one_line(trained_run, tmp_path, capsys, value):
+    assert main(["evaluate", str(trained_run), "--push", value, "--out", str(tmp_path / "e.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("physanim evaluate: error: ") and "push" in err[0], err
+    assert not (tmp_path / "e.json").exists()
+
+
+def test_push_list_and_recovery_time_on_the_tiny_run(policy, env):
+    # Pushes every 0.2 s for 0.1 s, so a 0.6 s episode of the tiny run's policy meets two of each force.
+    config = EvalConfig(starts=4, horizon_seconds=0.6, push_newtons=(20.0, 60.0), push_every_seconds=0.2, push_seconds=0.1)
+    clips = make_tracking_evaluator(env, config)(policy_actor(policy.networks), (policy.params, policy.normalizer))
+    (name, row), = clips.items()
+    assert [p["newtons"] for p in row["pushes"]] == [20.0, 60.0]
+    for p in row["pushes"]:
+        assert 0 <= p["survival"] <= 1 and p["counted"] > 0
+        assert math.isfinite(p["recovery_seconds"]) and 0 <= p["recovery_seconds"] <= 0.2
+        assert 0 <= p["never_recovered"] <= 1
+    metrics = flat_metrics(clips)
+    assert metrics["eval/push_survival"] == row["pushes"][0]["survival"]  # TensorBoard's curve: the first force
+    assert all(math.isfinite(metrics[f"eval/{k}_{n}N"]) for k in ("push_survival", "push_recovery_s", "push_never_recovered") for n in (20, 60))
+    table = format_table(clips)
+    assert "push 20 N (surv/rec s/never)" in table and "push 60 N" in table and "push survival" not in table
+
+
+def test_recovery_time_counts_from_the_push_end_until_the_error_is_back():
+    # Period 10 steps, pushes of 2 (steps 10-11, 20-21), dt 0.1 s, 28 steps (the second push's
+    # window is cut short by the horizon); three episodes, baseline 1 cm.
+    steps, dt = 28, 0.1
+    error = np.full((steps, 3), 0.01)
+    error[11:15, 0] = 0.05  # back under 3 cm at frame 15: 0.4 s after the push's last step (frame 11)
+    error[11:, 1] = 0.05  # never back, alive throughout: never recovers (both pushes)
+    alive = np.ones((steps, 3))
+    failed = np.zeros((steps, 3))
+    error[11:13, 2] = 0.05
+    alive[13:, 2], failed[13, 2] = 0.0, 1.0  # falls during the first push's window, before it is back
+    out = push_recovery(error, alive, failed, np.full(3, 0.01), (10, 2), dt)
+    # Counted: episode 0 both pushes (0.4 s, 0 s), episode 1 the first (the second's window is
+    # cut by the horizon: not counted), episode 2 the first (fell); its second came after the fall.
+    assert out["counted"] == 4 and out["recovery_seconds"] == pytest.approx(0.2) and out["never_recovered"] == 0.5
 
 
 def test_zero_policy_baseline_and_bad_checkpoint(trained_run, tmp_path, capsys):
@@ -109,4 +165,9 @@ def test_a_run_logs_its_checkpoint_evaluations(trained_result):
 def test_eval_config_is_checked():
     with pytest.raises(ValueError, match="starts"):
         EvalConfig(starts=0)
-    assert dataclasses.replace(EvalConfig(), push_newtons=10.0).push_newtons == 10.0
+    assert dataclasses.replace(EvalConfig(), push_newtons=10.0).push_newtons == (10.0,)
+    assert EvalConfig(push_newtons=0.0).push_newtons == () and parse_pushes("0") == ()
+    assert parse_pushes("50, 100,200") == (50.0, 100.0, 200.0)
+    for bad in (math.nan, -5.0, (10.0, 0.0)):
+        with pytest.raises(ValueError, match="finite and above 0"):
+            EvalConfig(push_newtons=bad)

@@ -89,8 +89,9 @@ def test_one_iteration_of_the_ragdoll_task():
     expected = {f"reward/{t}" for t in ("pos", "vel", "local", "com", "drift", "fall_factor")}
     expected |= {f"termination/{t}" for t in ("head_distance", "diverged")} | {f"truncation/{t}" for t in ("clip_end", "time_limit")}
     expected |= {"loss/policy", "loss/value", "loss/entropy", "loss/approx_kl", "loss/clip_fraction", "episode/return", "value/explained_variance"}
+    expected |= {"episode/pushes"}  # training's perturbations (on by default): pushes per finished episode
     assert expected <= set(metrics)
-    for k in expected - {"episode/return", "episode/length"}:  # NaN there means "no episode finished"
+    for k in expected - {"episode/return", "episode/length", "episode/pushes"}:  # NaN there means "no episode finished"
         assert np.isfinite(metrics[k]), k
     assert float(state.normalizer.count) == TINY_PPO.batch_size
     assert int(state.iteration) == 1
