@@ -17,11 +17,12 @@ hydra:
         # Display-only settings (and the time budget, so a larger one resumes) do not make a new run folder.
         exclude_keys: [experiment.progress, experiment.tensorboard, experiment.plot, experiment.resume, experiment.time_budget_minutes, env.physics_threads]
   run:
-    # The same command resumes the same run (set experiment.resume=false to refuse).
-    dir: runs/${experiment.name}/${hydra:job.override_dirname}
+    # The same command resumes the same run (set experiment.resume=false to refuse); the folder's
+    # name is the overrides, one level deep, shortened past 120 characters (train/app.py: run_name).
+    dir: runs/${experiment.name}/${run_name:${hydra:job.override_dirname}}
   sweep:
     dir: runs/${experiment.name}/multirun
-    subdir: ${hydra:job.override_dirname}
+    subdir: ${run_name:${hydra:job.override_dirname}}
   job_logging:
     loggers:
       absl:   # orbax's per-save INFO lines and its read-only notices on resume

@@ -72,6 +72,25 @@ def closing_summary(result) -> str:
     return "\n".join(lines)
 
 
+MAX_RUN_NAME = 120
+"""Characters of a run folder's name: file systems refuse names over 255 bytes, and a run with a
+dozen overrides (the tests' tiny runs) passed that."""
+
+
+def run_name(overrides: str) -> str:
+    """A run folder's name from Hydra's `override_dirname`: one folder level (a path in an
+    override, `rig.path=/data/hero.bvh`, would nest one folder per segment: its slashes become
+    underscores), at most `MAX_RUN_NAME` characters (a longer name is cut and ends in a hash of
+    the whole, so different runs never share a folder and the same command finds its run again)."""
+    import hashlib
+
+    name = overrides.replace("/", "_").replace("\\", "_")
+    if len(name) <= MAX_RUN_NAME:
+        return name
+    digest = hashlib.sha1(name.encode("utf-8")).hexdigest()[:10]
+    return f"{name[: MAX_RUN_NAME - 11]}-{digest}"
+
+
 def schema():
     """`TrainConfig` as an OmegaConf node Hydra can merge the groups and overrides into (frozen
     dataclasses make read-only nodes, so every node is made writable; the types still hold)."""
@@ -114,7 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     if not (CONFIG_DIR / "train.yaml").is_file():
         print(f"physanim train: error: {CONFIG_DIR / 'train.yaml'} not found (the package was installed without its configs)", file=sys.stderr)
         return 2
+    from omegaconf import OmegaConf
+
     ConfigStore.instance().store(name="train_schema", node=schema())
+    OmegaConf.register_new_resolver("run_name", run_name, replace=True)
     argv = sys.argv[1:] if argv is None else list(argv)
     sys.argv = [sys.argv[0], *argv, *user_search_path(argv)]
     hydra.main(config_path=str(CONFIG_DIR), config_name="train", version_base="1.3")(_task)()

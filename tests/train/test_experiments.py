@@ -92,3 +92,14 @@ def test_physanim_train_is_the_hydra_app(capsys):
     printed = yaml.safe_load(capsys.readouterr().out)
     assert printed["ppo"]["num_envs"] == 64 and printed["experiment"]["seed"] == 7
     assert from_dict(TrainConfig, printed).ppo == from_dict(PPOConfig, yaml.safe_load((CONFIGS / "ppo" / "small.yaml").read_text()))
+
+
+def test_run_folder_names_are_one_level_and_bounded():
+    from physanim_jax.train.app import MAX_RUN_NAME, run_name
+
+    assert run_name("experiment=smoke,ppo=small") == "experiment=smoke,ppo=small"
+    assert run_name("rig.path=/data/hero.bvh") == "rig.path=_data_hero.bvh"  # not a folder per segment
+    long = ",".join(f"ppo.key{i}=value{i}" for i in range(40))
+    other = long.replace("value39", "value40")
+    assert len(run_name(long)) == MAX_RUN_NAME and "/" not in run_name(long)
+    assert run_name(long) == run_name(long) and run_name(long) != run_name(other)  # the same run resumes; others never collide
