@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_data import DATA
 
 RUNTIME = Path(__file__).resolve().parents[2] / "examples" / "engine_runtime" / "runtime.py"
 SECONDS = 4.0
@@ -20,7 +21,7 @@ TOLERANCE = 1e-4
 """Max |qpos difference| over SECONDS from frame 0 (measured: 2.6e-6 for the CMU walk, 1.1e-6 for
 the DeepMimic walk: ONNX against JAX and float64 against float32 observations, grown by a falling,
 barely trained ragdoll)."""
-DEEPMIMIC = Path(__file__).resolve().parents[3] / "shared" / "data" / "deepmimic"
+DEEPMIMIC = DATA / "deepmimic"
 
 
 def load_runtime():
