@@ -18,6 +18,11 @@ playing frame winning ties; a transition re-roots the new clip under the charact
 inertialization offsets that hide the jump and decay with a critically damped spring (loop
 wraps get the same treatment: the mocap loops do not close exactly).
 
+Steering beyond Holden's: clips play at a rate that brings their speed toward the command's
+(searches compare each frame's trajectory at its rate), the heading turns toward the desired
+facing beyond the clip's own turn about the stance foot, and each step the character moves back
+by how far a planted foot slid (`kinematic.feet`); `MatchingConfig` says why each is bounded.
+
 Cyclic clips differ from Holden's (60 Hz, long takes): ours are single 1 s loops, so the future
 trajectory runs on through the loop (with the clip's per-cycle SE(2) displacement, exactly as
 playback loops) instead of clamping at the end, and every frame of a cyclic clip is a
@@ -140,8 +145,8 @@ class MatchingState(NamedTuple):
       key: the random joystick's PRNG key.
       phase: [] the fraction of a frame played beyond `playback.frame` (rate warping).
       rate: [] frames played per control step (1: the clip's own speed).
-      turn: [] the orientation warp's yaw rate (rad/s) ...
-      pivot: [2] ... and the world point it turns the character about (the stance feet).
+      turn: [] the orientation warp's yaw rate (rad/s).
+      pivot: [2] the world point the warp turns the character about (its stance feet).
       soles: [F, P, 3] the feet's sole points in the pose now (`feet.sole_points`).
       slip: [2] the planted-foot correction's velocity (m/s, world) this step.
     """
