@@ -421,12 +421,14 @@ def query(db: MotionDatabase, state: MatchingState) -> jax.Array:
     return jnp.concatenate([db.features[pb.clip, pb.frame, :start], trajectory])
 
 
-def rates(db: MotionDatabase, speed: jax.Array) -> jax.Array:
-    """[C, T] the playback rate each frame would take for a command of `speed` (m/s): the one
-    that brings its speed to the command's, within `rate_range`; 1 for a frame that stands."""
+def rates(db: MotionDatabase, speed: jax.Array, frame_speed: jax.Array | None = None) -> jax.Array:
+    """The playback rate frames moving at `frame_speed` (m/s; default every frame's, [C, T])
+    would take for a command of `speed`: the one that brings their speed to the command's,
+    within `rate_range`; 1 for a frame that stands."""
     lo, hi = db.config.rate_range
-    moving = db.speed >= MIN_CLIP_SPEED
-    return jnp.where(moving, jnp.clip(speed / jnp.where(moving, db.speed, 1.0), lo, hi), 1.0)
+    frame_speed = db.speed if frame_speed is None else frame_speed
+    moving = frame_speed >= MIN_CLIP_SPEED
+    return jnp.where(moving, jnp.clip(speed / jnp.where(moving, frame_speed, 1.0), lo, hi), 1.0)
 
 
 def _warped_trajectory(db: MotionDatabase, rate: jax.Array) -> jax.Array:
@@ -652,7 +654,7 @@ def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None 
 
     playback, offsets, rate, phase = state.playback, state.offsets, state.rate, state.phase
     if db.warps_rate:
-        target = rates(db, speed)[playback.clip, playback.frame]
+        target = rates(db, speed, db.speed[playback.clip, playback.frame])
         rate = rate + (target - rate) * (1.0 - math.exp(-math.log(2.0) * dt / cfg.rate_halflife))
         phase = phase + rate
         steps = jnp.floor(phase)
