@@ -786,6 +786,10 @@ def fixed_usd(base: Case) -> list[Case]:
         _variant(base, "usda header, then garbage", {n: b"#usda 1.0\n" + np.random.default_rng(2).bytes(2048)}),
         _variant(base, "UTF-16 text", {n: base.files[n].decode().encode("utf-16")}),
     ]
+    # Layers outside the stage's folder, which pxr would open itself: refused before it does.
+    for v in OUTSIDE:
+        cases.append(_replace(base, n, b"upAxis = 'Y'", b"upAxis = 'Y'\n    subLayers = [@" + v.encode() + b"@]", f"subLayer {v}"))
+    cases.append(_replace(base, n, b'def SkelRoot "Model" (', b'def SkelRoot "Model" (\n    references = @/etc/passwd@</X>', "reference /etc/passwd"))
     return cases
 
 
@@ -1091,6 +1095,16 @@ def fixed_fbx(binary: Case, ascii: Case) -> list[Case]:
         _variant(binary, "binary magic, then garbage", {binary.rig: _FBX_MAGIC + np.random.default_rng(4).bytes(4096)}),
         _variant(binary, "binary garbage", {binary.rig: np.random.default_rng(5).bytes(4096)}),
     ]
+
+    def media(nodes: list) -> None:
+        """A Video and a Texture naming files outside the folder, which ufbx must not open."""
+        names = [_n("FileName", "/dev/zero"), _n("RelativeFilename", "../../../../etc/passwd")]
+        next(n for n in nodes if n[0] == "Objects")[2].extend([
+            _n("Video", 990_001, "v\x00\x01Video", "Clip", children=[_n("Type", "Clip"), *names]),
+            _n("Texture", 990_002, "t\x00\x01Texture", "", children=names),
+        ])  # fmt: skip
+
+    cases.append(edited("a Video and a Texture at /dev/zero and ../../../../etc/passwd", media))
     cases += [_variant(binary, f"scale={s}", {}, scale=s) for s in (0.0, -1.0, float("nan"), float("inf"), 1e12)]
     return cases
 
@@ -1292,7 +1306,11 @@ def fixed_gltf(glb: Case, text: Case, walk: Case) -> list[Case]:
         _variant(text, ".gltf, a number of 5,000 digits", {text.rig: scene_value(b"0." + b"9" * 5000)}),
         _variant(walk, "walk .glb, every key time NaN", {walk.rig: _walk_times(walk.files[walk.rig], float("nan"))}),
         _variant(walk, "walk .glb, binary garbage", {walk.rig: np.random.default_rng(6).bytes(4096)}),
+        edited("joint name with a carriage return", setting("nodes/3/name", "torso\rjoint")),
     ]
+    for uri in OUTSIDE:
+        cases.append(_variant(text, f".gltf, buffer at {uri}", {text.rig: _gltf_uri(raw, uri)}))
+        cases.append(edited(f"an image at {uri}", lambda r, b, uri=uri: r.setdefault("images", []).append({"uri": uri})))
     cases += [_variant(glb, f"scale={s}", {}, scale=s) for s in (0.0, -1.0, float("nan"), float("inf"), 1e12)]
     return cases
 
@@ -1318,6 +1336,10 @@ def _walk_times(glb: bytes, value: float) -> bytes:
         blob[view["byteOffset"] : view["byteOffset"] + view["byteLength"]] = np.full(view["byteLength"] // 4, value, "<f4").tobytes()
     return _glb(raw, bytes(blob))
 
+
+# Files outside a case's folder that a rig file may name (percent-encoded, for glTF URIs, too),
+# some that never end: each is refused, never read (`physanim_jax.rig.skeleton.referenced_file`).
+OUTSIDE = ("../../../../etc/passwd", "%2Fetc%2Fpasswd", "../../proc/self/environ", "/dev/zero", "%2Fdev%2Fzero", "../../../../../../dev/zero")
 
 # Body geoms take their joints' names: a joint named like the floor geom once made MjSpec raise.
 FLOOR_NAME = "neck renamed 'floor' (the name the ragdoll's floor geom would take)"

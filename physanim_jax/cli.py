@@ -8,6 +8,8 @@ import logging
 import sys
 from pathlib import Path
 
+from physanim_jax.checks import COUNT_OR_ZERO, MAX_PIXELS, MAX_STARTS, POSITIVE, SECONDS, Range, did_you_mean
+
 
 def _ragdoll_config(
     rig: str | None, motions: list[str], scale: float | None, overrides: list[str], sections: tuple[str, ...] = ("rig", "ragdoll")
@@ -21,10 +23,13 @@ def _ragdoll_config(
     from physanim_jax.train.app import schema
     from physanim_jax.train.config import TrainConfig, from_dict
 
+    from physanim_jax.train.config import check_key
+
     for item in overrides:
         section, dot, _ = item.partition("=")[0].partition(".")
         if section not in sections or not dot:
             raise ValueError(f"expected {' or '.join(f'{s}.KEY=VALUE' for s in sections)}, got {item!r}")
+        check_key(item.partition("=")[0])
     flags = {"path": rig, "motions": motions or None, "scale": scale}
     base = {"rig": {k: v for k, v in flags.items() if v is not None}}
     try:
@@ -35,7 +40,7 @@ def _ragdoll_config(
 
 
 def _ragdoll(args: argparse.Namespace) -> int:
-    from physanim_jax.io import atomic_write_text
+    from physanim_jax.io import atomic_write_text, refuse_existing
     from physanim_jax.ragdoll import build_ragdoll
     from physanim_jax.ragdoll.report import format_report
     from physanim_jax.train.loop import load_source_symmetry
@@ -43,6 +48,7 @@ def _ragdoll(args: argparse.Namespace) -> int:
     files = [a for a in args.items if "=" not in a]
     if len(files) > 1:
         raise ValueError(f"one rig file, got {files}")
+    refuse_existing([args.out] if args.out else [], args.force)
     config = _ragdoll_config(files[0] if files else None, args.motion, args.scale, [a for a in args.items if "=" in a])
     rig, motions, symmetry = load_source_symmetry(config)
     if symmetry is None:
@@ -58,7 +64,7 @@ def _ragdoll(args: argparse.Namespace) -> int:
 def _reference(args: argparse.Namespace) -> int:
     import json
 
-    from physanim_jax.io import atomic_write_text
+    from physanim_jax.io import atomic_write_text, refuse_existing, strict_json
     from physanim_jax.retarget.preview import check_preview, preview, write_preview
     from physanim_jax.train.loop import load_source, make_env
 
@@ -69,13 +75,12 @@ def _reference(args: argparse.Namespace) -> int:
     config = _ragdoll_config(files[0] if files else None, args.motion, args.scale, overrides, ("rig", "ragdoll", "env"))
     if args.out:
         check_preview(args.out)
-    if args.duration is not None and not 0 < args.duration <= 3600:
-        raise ValueError(f"--duration must be in (0, 3600] seconds, got {args.duration:g}")
+    refuse_existing([p for p in (args.out, args.report) if p], args.force)
     env = make_env(config, *load_source(config))
     result = preview(env, joystick=args.joystick, duration=args.duration, episodes=args.episodes, seed=args.seed)
     print(json.dumps(result.report, indent=1))
     if args.report:
-        atomic_write_text(args.report, json.dumps(result.report, indent=1) + "\n")
+        atomic_write_text(args.report, strict_json(result.report, indent=1) + "\n")
         print(f"Wrote {args.report}")
     for path in write_preview(result, args.out) if args.out else []:
         print(f"Wrote {path}")
@@ -83,38 +88,51 @@ def _reference(args: argparse.Namespace) -> int:
 
 
 def _plot(args: argparse.Namespace) -> int:
+    from physanim_jax.io import refuse_existing
     from physanim_jax.train.plot import plot_run
 
+    refuse_existing([args.out] if args.out else [], args.force)  # the default is the run folder's own figure
     print(f"Wrote {plot_run(args.run, args.out)}")
     return 0
 
 
 def _export(args: argparse.Namespace) -> int:
     from physanim_jax.export.policy import export_policy
+    from physanim_jax.io import refuse_existing
 
+    refuse_existing([args.out, Path(args.out).with_suffix(".json")], args.force)
     model, sidecar = export_policy(args.checkpoint, args.out, flavour=args.flavour, step=args.step)
     print(f"Wrote {model} and {sidecar}")
     return 0
 
 
-def _played(args: argparse.Namespace, span=None):
-    """`play`'s result for the checkpoint, clip and span the command line names; `span(motion,
-    duration, scripted)`: the span to play (default: the --duration given)."""
+def _played(args: argparse.Namespace):
+    """`play`'s result for the checkpoint, clip and span the command line names (`default_duration`:
+    a cyclic clip plays several loops unless --duration or a joystick script says otherwise)."""
     from physanim_jax.checkpoints.policy import load_policy
-    from physanim_jax.retarget.play import load_motions_for, play
+    from physanim_jax.retarget.play import default_duration, load_motions_for, play
 
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
     duration = args.duration
-    if span is not None and 0 <= args.clip < len(motions):
-        duration = span(motions[args.clip], duration, args.joystick is not None)
+    if 0 <= args.clip < len(motions):
+        duration = default_duration(motions[args.clip], duration, args.joystick is not None)
+    _status(f"simulating clip {args.clip}" + ("" if duration is None else f" for {duration:g} s"))
     return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=duration, joystick=args.joystick)
 
 
+def _status(text: str) -> None:
+    """What a long command is doing, on stderr when it is a terminal (a log stays clean)."""
+    if sys.stderr.isatty():
+        print(f"{text}...", file=sys.stderr, flush=True)
+
+
 def _play(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.write import check_output, write_result
+    from physanim_jax.io import refuse_existing
+    from physanim_jax.retarget.write import check_output, result_paths, write_result
 
     check_output(args.out)
+    refuse_existing(result_paths(args.out), args.force)
     result = _played(args)
     written = write_result(result, args.out)
     frames = result.simulated.num_frames
@@ -123,43 +141,49 @@ def _play(args: argparse.Namespace) -> int:
         if result.failed_at is None
         else f"fell at frame {result.failed_at} ({result.failed_at / result.simulated.fps:.2f} s)"
     )
-    print(f"{frames} frames at {result.simulated.fps:g} fps; mean tracking error {result.tracking_error.mean():.3f} m; {fell}")
+    # After a fall the distance says nothing about tracking: the figure is over the frames before it.
+    upright = result.tracking_error[: max(result.failed_at or frames, 1)]
+    span = "" if result.failed_at is None else f" over the {len(upright)} frames before the fall"
+    print(f"{frames} frames at {result.simulated.fps:g} fps; position error {100 * upright.mean():.1f} cm (the rig's joints){span}; {fell}")
     for p in written:
         print(f"Wrote {p}")
     return 0
 
 
 def _render(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.render import check_video, default_duration, render_frames, write_video
+    from physanim_jax.retarget.render import check_video, render_frames, write_video
+
+    from physanim_jax.io import refuse_existing
 
     check_video(args.out)
-
-    result = _played(args, default_duration)
-    frames = render_frames(result, args.width, args.height, overlay=args.overlay)
+    refuse_existing([args.out], args.force)
+    result = _played(args)
+    frames = render_frames(result, args.width, args.height, overlay=args.overlay, progress=True)
     print(f"Wrote {write_video(frames, result.simulated.fps, args.out)}")
     return 0
 
 
 def _view(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.render import default_duration
     from physanim_jax.retarget.view import check_html, write_view
 
+    from physanim_jax.io import refuse_existing
+
     check_html(args.out)
-    result = _played(args, default_duration)
+    refuse_existing([args.out], args.force)
+    result = _played(args)
     title = f"{result.rig.name}: {result.simulated.name.removesuffix('_simulated')}"
     print(f"Wrote {write_view(result, args.out, title)}")
     return 0
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    import json
-
     from physanim_jax.checkpoints.policy import load_policy
-    from physanim_jax.io import atomic_write_text
+    from physanim_jax.io import atomic_write_text, refuse_existing, strict_json
     from physanim_jax.retarget.play import load_motions_for
     from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, parse_pushes, policy_actor, zero_actor
     from physanim_jax.train.metrics import EngineLog
 
+    refuse_existing([args.out], args.force)
     config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=parse_pushes(args.push))
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
@@ -170,6 +194,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         joystick = load_joystick(args.joystick, env.controller.inputs)
     evaluate = make_tracking_evaluator(env, config, joystick=joystick)
+    sets = len(config.push_newtons)
+    _status(f"simulating {config.starts} start(s) x {len(motions)} clip(s), {config.horizon_seconds:g} s each" + (f", unpushed and pushed at {sets} force(s)" if sets else ""))
     # A diverged episode counts as a fall; MuJoCo's warning about it goes beside the figures.
     with EngineLog(Path(args.out).resolve().parent) as engine:
         if args.policy == "zero":
@@ -180,7 +206,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if engine.count:
         print(f"{engine.count} MuJoCo warning(s) in {engine.path}")
     result = {"run": str(policy.path.parent.parent), "step": policy.step, "policy": args.policy, "config": dataclasses.asdict(config), "clips": clips}
-    atomic_write_text(args.out, json.dumps(result, indent=1) + "\n")
+    atomic_write_text(args.out, strict_json(result, indent=1) + "\n")  # an undefined figure is null
     print(f"Wrote {args.out}")
     return 0
 
@@ -196,7 +222,7 @@ def _playback_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--clip", type=int, default=0, help="which clip (index, default 0)")
     p.add_argument("--frame", type=int, default=0, help="start at this control frame of the clip (default 0)")
-    p.add_argument("--duration", type=float, help="seconds to simulate (default: to the joystick script's or the clip's end)")
+    p.add_argument("--duration", type=float, help="seconds to simulate (default: to the joystick script's or the clip's end; a cyclic clip: 10 s)")
     _joystick_arg(p)
     p.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
 
@@ -210,10 +236,57 @@ def _joystick_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+FLAG_RANGES = {
+    "duration": SECONDS,
+    "horizon": SECONDS,
+    "starts": Range(1, MAX_STARTS, integer=True),
+    "episodes": Range(1, MAX_STARTS, integer=True),
+    "width": Range(16, MAX_PIXELS, integer=True, unit="pixels"),
+    "height": Range(16, MAX_PIXELS, integer=True, unit="pixels"),
+    "clip": COUNT_OR_ZERO,
+    "frame": COUNT_OR_ZERO,
+    "scale": POSITIVE,
+}
+"""The numbers each numeric flag takes (by its dest), checked before a command starts any work."""
+
+
+def check_flags(args: argparse.Namespace) -> None:
+    """Raise ValueError ("--horizon must be in (0, 3600] seconds, got inf") for a flag of `args`
+    outside its `FLAG_RANGES` entry; flags left unset (None) are skipped."""
+    for dest, allowed in FLAG_RANGES.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            allowed.check(f"--{dest}", value)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block), and a did-you-mean for a misspelt option."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def _get_option_tuples(self, option_string):
+        # An abbreviation of one option's two spellings (`--flav`: --flavour, --flavor) is that
+        # option, not ambiguous (Python 3.11's argparse counts each spelling as a match).
+        matches = {}
+        for match in super()._get_option_tuples(option_string):
+            matches.setdefault(id(match[0]), match)
+        return list(matches.values())
+
+    def refuse_unknown(self, extra: list[str]):
+        """Exit with one line naming the unknown arguments, and the option closest to the first unknown one."""
+        flags = [e.partition("=")[0] for e in extra if e.startswith("-")]
+        options = [o for action in self._actions for o in action.option_strings]
+        hint = did_you_mean(flags[0], options) if flags else ""
+        self.exit(2, f"{self.prog}: error: unrecognized arguments: {' '.join(extra)}{hint or f' (see {self.prog} --help)'}\n")
+
+
+def _force_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true", help="replace output files that already exist (without it they are refused)")
+
+
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="physanim", description="Physics-based character controllers from a rigged, animated character."
-    )
+    parser = _Parser(prog="physanim", description="Physics-based character controllers from a rigged, animated character.")
     sub = parser.add_subparsers(dest="command", required=True)
     rd = sub.add_parser("ragdoll", help="generate a MuJoCo ragdoll from a rig and its clips, print its report, write its MJCF")
     rd.add_argument(
@@ -233,6 +306,7 @@ def make_parser() -> argparse.ArgumentParser:
     )
     rd.add_argument("--out", metavar="XML", help="write the MJCF here")
     rd.add_argument("--scale", type=float, help="metres per file unit (rig.scale)")
+    _force_arg(rd)
     rd.set_defaults(func=_ragdoll)
     rf = sub.add_parser(
         "reference",
@@ -259,6 +333,7 @@ def make_parser() -> argparse.ArgumentParser:
         help="write the first episode's motion: preview.html (the viewer of `physanim view`), .bvh, .usda|.usdc|.usd or .glb|.gltf",
     )
     rf.add_argument("--report", metavar="JSON", help="also write the figures here")
+    _force_arg(rf)
     rf.set_defaults(func=_reference)
     sub.add_parser(
         "train",
@@ -274,11 +349,13 @@ def make_parser() -> argparse.ArgumentParser:
     )
     ex.add_argument(
         "--flavour",
+        "--flavor",
         choices=("mlagents", "plain"),
         default="mlagents",
         help="mlagents: ML-Agents' inputs/outputs; plain: one input, one output",
     )
     ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+    _force_arg(ex)
     ex.set_defaults(func=_export)
     pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD, BVH or glTF)")
     _playback_args(pa)
@@ -289,20 +366,23 @@ def make_parser() -> argparse.ArgumentParser:
         help="result.usda|.usdc|.usd (both tracks in one stage), result.glb|.gltf (a glTF character's own file plus both "
         "tracks as animations) or result.bvh",
     )
+    _force_arg(pa)
     pa.set_defaults(func=_play)
     rn = sub.add_parser(
         "render",
         help="a GIF or MP4 of the reference and simulated ragdolls, labelled (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)",
     )
     _playback_args(rn)
-    rn.add_argument("--out", required=True, metavar="VIDEO", help="result.gif or result.mp4 (by the suffix); a cyclic clip's default span is 10 s")
+    rn.add_argument("--out", required=True, metavar="VIDEO", help="result.gif or result.mp4 (by the suffix)")
     rn.add_argument("--overlay", action="store_true", help="both ragdolls in one panel, in two colours (default: side by side)")
     rn.add_argument("--width", type=int, default=320, help="width of each panel in pixels")
     rn.add_argument("--height", type=int, default=320, help="height in pixels")
+    _force_arg(rn)
     rn.set_defaults(func=_render)
     vw = sub.add_parser("view", help="one self-contained HTML file that plays the reference and the simulation in a browser, with a timeline")
     _playback_args(vw)
-    vw.add_argument("--out", default="result.html", metavar="HTML", help="default result.html; a cyclic clip's default span is 10 s")
+    vw.add_argument("--out", default="result.html", metavar="HTML", help="default result.html")
+    _force_arg(vw)
     vw.set_defaults(func=_view)
     ev = sub.add_parser(
         "evaluate", help="how well a trained policy tracks its clips: survival and tracking errors from evenly spaced starts"
@@ -323,18 +403,19 @@ def make_parser() -> argparse.ArgumentParser:
     _joystick_arg(ev)
     ev.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
     ev.add_argument("--out", default="evaluation.json", metavar="JSON", help="write the figures here (default evaluation.json)")
+    _force_arg(ev)
     ev.set_defaults(func=_evaluate)
     pl = sub.add_parser("plot", help="write a PNG of a run's training curves")
     pl.add_argument("run", help="run folder (holds metrics.jsonl)")
     pl.add_argument("--out", metavar="PNG", help="default: RUN/training_curves.png")
+    _force_arg(pl)
     pl.set_defaults(func=_plot)
+    for command in sub.choices.values():
+        command.set_defaults(parser=command)  # `main` reports unknown arguments with the command's own options
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    from physanim_jax.checkpoints import CheckpointError, quiet_teardown
-    from physanim_jax.rig import RigImportError
-
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["train"]:
         # Hydra parses its own command line (overrides, -m, --help, --cfg job).
@@ -346,14 +427,21 @@ def main(argv: list[str] | None = None) -> int:
     # after `--out XML` come back unrecognised and are its items still.
     args, extra = parser.parse_known_args(argv)
     if extra and (args.command not in ("ragdoll", "reference") or any(e.startswith("-") for e in extra)):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.parser.refuse_unknown(extra)
     if extra:
         args.items += extra
     # orbax's read-only checkpoint notices (absl WARNINGs) are not the user's business.
     logging.getLogger("absl").setLevel(logging.ERROR)
     try:
+        check_flags(args)
         return args.func(args)
-    except (RigImportError, CheckpointError, OSError, ValueError, RuntimeError) as e:
+    except Exception as e:
+        # Imported here, not above: `physanim --help` and a refused flag never start JAX.
+        from physanim_jax.checkpoints import CheckpointError, quiet_teardown
+        from physanim_jax.rig import RigImportError
+
+        if not isinstance(e, (RigImportError, CheckpointError, OSError, ValueError, RuntimeError)):
+            raise
         quiet_teardown()
         print(f"physanim {args.command}: error: {e}", file=sys.stderr)
         return 2

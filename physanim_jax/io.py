@@ -1,11 +1,15 @@
-"""File writing that never leaves a half-written file behind."""
+"""File writing that never leaves a half-written file behind, never replaces a user's file
+unasked, and writes strict JSON."""
 
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
+import stat
 import tempfile
-from typing import IO, Iterator
+from typing import IO, Iterable, Iterator
 
 
 @contextlib.contextmanager
@@ -21,10 +25,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     os.close(fd)
     try:
         yield tmp
-        # mkstemp makes the file private (0600); give it the mode a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        # mkstemp makes the file private (0600): a replaced file keeps its own mode (a private
+        # 0600 file stays private), a new one gets the mode a plain open() would give it.
+        try:
+            mode = stat.S_IMODE(os.stat(path).st_mode)
+        except FileNotFoundError:
+            umask = os.umask(0)
+            os.umask(umask)
+            mode = 0o666 & ~umask
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -47,3 +56,31 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     """Write `text` to `path` atomically (see `atomic_path`)."""
     with atomic_open(path, "w") as f:
         f.write(text)
+
+
+def refuse_existing(paths: Iterable[str | os.PathLike], force: bool = False) -> None:
+    """Raise `FileExistsError("OUT exists; pass --force to replace it")` for the first of `paths`
+    that is an existing file, unless `force`: a command's named outputs never silently replace
+    a file (an existing folder is left to the writer, which says it is one). Files inside a run
+    folder the trainer owns (checkpoints, metrics, plots) do not come through here."""
+    if force:
+        return
+    for path in paths:
+        if os.path.lexists(path) and not os.path.isdir(path):
+            raise FileExistsError(f"{os.fspath(path)} exists; pass --force to replace it")
+
+
+def strict_json(obj, **kwargs) -> str:
+    """`json.dumps(obj)` with every NaN or infinity as null (a figure that is undefined: JSON has
+    no NaN, and strict parsers refuse Python's `NaN`)."""
+
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(obj), allow_nan=False, **kwargs)

@@ -46,6 +46,18 @@ class LoadedPolicy(NamedTuple):
         return DReConEnv(self.ragdoll, motions, self.config.env, state_machine=self.character.state_machine)
 
 
+def run_folders(folder: Path, depth: int = 3) -> list[str]:
+    """The run folders (holding `checkpoints/`) under `folder`, at most `depth` levels down, as
+    paths relative to it, newest first (what `evaluate runs/smoke` suggests instead)."""
+    found, level = [], [folder]
+    for _ in range(depth):
+        level = [c for d in level for c in sorted(d.iterdir()) if c.is_dir() and not c.name.startswith(".")] if level else []
+        found += [c for c in level if (c / "checkpoints").is_dir()]
+        level = [c for c in level if not (c / "checkpoints").is_dir()]
+    found.sort(key=lambda c: (c / "checkpoints").stat().st_mtime, reverse=True)
+    return [str(c.relative_to(folder)) for c in found]
+
+
 def open_checkpoints(path: str | os.PathLike) -> tuple[Checkpointer, int | None]:
     """A run folder, its `checkpoints/` folder, or one step folder inside it -> (checkpointer, step or None for the latest)."""
     path = Path(path)
@@ -56,7 +68,9 @@ def open_checkpoints(path: str | os.PathLike) -> tuple[Checkpointer, int | None]
     if path.name.isdigit() and (path / "state").is_dir():
         return Checkpointer(path.parent, read_only=True), int(path.name)
     if not path.is_dir() or not any(p.name.isdigit() for p in path.iterdir()):
-        raise CheckpointError(path, "not a run folder, checkpoints folder or checkpoint step")
+        inside = run_folders(path) if path.is_dir() else []
+        hint = f"; the run folders in it: {', '.join(inside[:5])}{', ...' if len(inside) > 5 else ''}" if inside else ""
+        raise CheckpointError(path, f"not a run folder, checkpoints folder or checkpoint step{hint}")
     return Checkpointer(path, read_only=True), None
 
 

@@ -19,10 +19,12 @@ after a newer one is finalised.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
+import re
 import sys
 import threading
 from pathlib import Path
@@ -137,6 +139,7 @@ class Checkpointer:
             # only writer) removes such leftovers when it starts.
             options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True, cleanup_tmp_directories=True)
         self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=ITEMS)
+        self._quiet = _QuietSaves(enabled=not read_only)
         self._warned: list[int] = []
 
     def latest_step(self) -> int | None:
@@ -173,14 +176,33 @@ class Checkpointer:
             progress=ocp.args.JsonSave(progress or {}),
             checksum=ocp.args.JsonSave(_checksums(flat, config, character)),
         )
-        self._manager.save(step, args=args, force=True)
+        with self._writing():
+            self._manager.save(step, args=args, force=True)
 
     def wait(self) -> None:
-        self._manager.wait_until_finished()
+        with self._writing():
+            self._manager.wait_until_finished()
 
     def close(self) -> None:
-        self._manager.wait_until_finished()
-        self._manager.close()
+        try:
+            with self._writing():
+                self._manager.wait_until_finished()
+                self._manager.close()
+        finally:
+            self._quiet.restore()
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """A save the disk refuses (full, read-only, no permission) surfaces here, in the main
+        thread, as one CheckpointError naming the folder; anything else as it was raised."""
+        try:
+            yield
+        except Exception as e:
+            reason = _disk_error(e)
+            if reason is None:
+                raise
+            quiet_teardown()
+            raise CheckpointError(self.directory, f"cannot write a checkpoint: {reason}") from None
 
     def _step_path(self, step: int) -> Path:
         return self.directory / str(step)
@@ -294,6 +316,108 @@ class Checkpointer:
             ) from e
         sys.excepthook, sys.unraisablehook = hooks
         return out.state
+
+
+LOCK_NAME = "train.lock"
+"""The file in a run folder its trainer holds an exclusive `flock` on while it runs."""
+
+
+class RunLock:
+    """The exclusive lock of a run folder, held by the one process training in it: a second
+    trainer is refused with one line naming the holder (pid, host, start time). The kernel
+    releases a `flock` when its process dies, so a run killed with -9 leaves no stale lock (the
+    file it leaves is locked by nobody, and taken over). The file is removed on release."""
+
+    def __init__(self, run_dir: str | os.PathLike):
+        self.run_dir = Path(run_dir)
+        self.path = self.run_dir / LOCK_NAME
+        self._file = None
+
+    def __enter__(self) -> RunLock:
+        import fcntl
+        import socket
+        import time
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        while True:
+            f = open(self.path, "a+", encoding="utf-8")
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                f.seek(0)
+                holder = " ".join(f.read(500).split()) or "a process that has not said who it is yet"
+                f.close()
+                problem = f"another physanim train is using this run folder ({holder}); wait for it to end or use another folder"
+                raise CheckpointError(self.run_dir, problem) from None
+            # A holder releasing it removes the file: a lock taken on the removed file guards nothing, so take the new one.
+            try:
+                same = os.stat(self.path).st_ino == os.fstat(f.fileno()).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            f.close()
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S %Z')}\n")
+        f.flush()
+        self._file = f
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._file is not None:
+            # Removed while still held, so no other process can lock the file on its way out.
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
+            self._file.close()
+            self._file = None
+
+
+def _disk_error(e: BaseException) -> str | None:
+    """Why the disk refused a write, when that is what `e` (or an exception it chains) says:
+    an OSError's own text, or the errno TensorStore quotes ([os_error_code='28']); else None."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno is not None:
+            return os.strerror(e.errno)
+        code = re.search(r"os_error_code='(\d+)'", str(e))
+        if code:
+            return os.strerror(int(code.group(1)))
+        e = e.__cause__ or e.__context__
+    return None
+
+
+class _QuietSaves:
+    """While a trainer's checkpointer is open: a save that fails in orbax's background threads
+    logs each thread's traceback (absl ERROR records) and TensorStore's threads print "Event loop
+    is closed" for the writes cut short, hundreds of lines before the error reaches the main
+    thread (`Checkpointer._writing`, which says it in one line). Both are held back; other
+    records and exceptions pass."""
+
+    def __init__(self, enabled: bool):
+        self._logger = logging.getLogger("absl")
+        self._hook = sys.excepthook
+        self.enabled = enabled
+        if enabled:
+            self._logger.addFilter(self._filter)
+            sys.excepthook = self._excepthook
+
+    def _filter(self, record: logging.LogRecord) -> bool:
+        return not (record.levelno >= logging.ERROR and record.exc_info and "orbax" in record.pathname)
+
+    def _excepthook(self, kind, value, tb):
+        if not (kind is RuntimeError and "Event loop is closed" in str(value)):
+            self._hook(kind, value, tb)
+
+    def restore(self) -> None:
+        if self.enabled:
+            self.enabled = False
+            self._logger.removeFilter(self._filter)
+            if sys.excepthook == self._excepthook:
+                sys.excepthook = self._hook
 
 
 def _check_finite(path: Path, flat: dict[str, Any]) -> None:

@@ -14,15 +14,16 @@ hydra:
   job:
     config:
       override_dirname:
-        # Display-only settings (and the time budget, so a larger one resumes) do not make a new run folder.
-        exclude_keys: [experiment.progress, experiment.tensorboard, experiment.plot, experiment.resume, experiment.time_budget_minutes, env.physics_threads]
+        # Display-only settings (and the budgets, time and steps, so a larger one continues the run) do not make a new run folder.
+        exclude_keys: [experiment.progress, experiment.tensorboard, experiment.plot, experiment.resume, experiment.time_budget_minutes, experiment.total_env_steps, env.physics_threads]
   run:
     # The same command resumes the same run (set experiment.resume=false to refuse); the folder's
-    # name is the overrides, one level deep, shortened past 120 characters (train/app.py: run_name).
-    dir: runs/${experiment.name}/${run_name:${hydra:job.override_dirname}}
+    # name is the overrides with paths as file stems, one level deep, shortened past 120 characters;
+    # runs/<name>/latest links the last one started (train/app.py: run_name, claim_run_folder).
+    dir: runs/${experiment.name}/${run_name:${hydra:job.override_dirname},runs/${experiment.name}}
   sweep:
     dir: runs/${experiment.name}/multirun
-    subdir: ${run_name:${hydra:job.override_dirname}}
+    subdir: ${run_name:${hydra:job.override_dirname},runs/${experiment.name}/multirun}
   job_logging:
     loggers:
       absl:   # orbax's per-save INFO lines and its read-only notices on resume

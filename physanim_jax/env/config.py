@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 
+from physanim_jax.checks import COUNT, COUNT_OR_ZERO, FINITE, MAX_SECONDS, NON_NEGATIVE, POSITIVE, SECONDS, Range, check_fields
 from physanim_jax.kinematic.config import MatchingConfig
+
+
+REWARD_RANGES = {
+    **dict.fromkeys(("pos_scale", "vel_scale", "local_scale", "com_scale", "drift_scale", "drift_weight"), NON_NEGATIVE),
+    **dict.fromkeys(("fall_offset", "fall_slope"), FINITE),
+}
+"""The numbers each `RewardConfig` field takes (`checks.check_fields`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,6 +37,18 @@ class RewardConfig:
     """E_fall = clamp(fall_offset - fall_slope * d_head^2, 0, 1)."""
     fall_slope: float = 1.4
     """See `fall_offset`."""
+
+    def __post_init__(self):
+        check_fields(self, "env.reward_config", REWARD_RANGES)
+
+
+PERTURBATION_RANGES = {
+    # Finite: a push every inf seconds or of inf m/s would turn into NaN physics, not an error.
+    **dict.fromkeys(("interval_seconds", "duration_seconds"), Range(0, MAX_SECONDS, unit="seconds")),
+    "velocity_change": Range(0, 100, unit="m/s"),
+    **dict.fromkeys(("friction_scale", "mass_scale"), Range(0, 100)),
+}
+"""The numbers each of `PerturbationConfig`'s [low, high] ranges holds (`checks.check_fields`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +89,8 @@ class PerturbationConfig:
     in this range (+-15%, within the +-10-20% of Playground and ProtoMotions); (1, 1): none."""
 
     def __post_init__(self):
-        for name in ("interval_seconds", "duration_seconds", "velocity_change", "friction_scale", "mass_scale"):
+        check_fields(self, "env.perturbation", PERTURBATION_RANGES)
+        for name in PERTURBATION_RANGES:
             if len(getattr(self, name)) != 2:
                 raise ValueError(f"env.perturbation.{name} must be a range [low, high], got {list(getattr(self, name))}")
             lo, hi = getattr(self, name)
@@ -113,6 +134,7 @@ class FailureStartConfig:
     policy meets a hard moment from its lead-up, not only from inside it."""
 
     def __post_init__(self):
+        check_fields(self, "env.failure_starts", {"bin_seconds": SECONDS})
         if not self.bin_seconds > 0 or not 0.0 <= self.uniform_share <= 1.0 or not 0.0 < self.smoothing <= 1.0 or self.lookback < 0:
             raise ValueError(
                 "env.failure_starts needs bin_seconds > 0, uniform_share in [0, 1], smoothing in (0, 1] and lookback >= 0"
@@ -121,6 +143,15 @@ class FailureStartConfig:
 
 PHYSICS_BACKENDS = ("auto", "mujoco", "mjx")
 """The names `EnvConfig.physics` takes; `physics.make_physics` builds each one."""
+
+
+ENV_RANGES = {
+    "substeps": Range(1, 1000, integer=True),
+    "physics_threads": COUNT_OR_ZERO,
+    "episode_steps": COUNT,
+    **dict.fromkeys(("residual_scale", "max_head_distance"), POSITIVE),
+}
+"""The numbers each `EnvConfig` field takes (`checks.check_fields`; the sections check their own)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,8 +236,7 @@ class EnvConfig:
         ):
             if getattr(self, name) not in choices:
                 raise ValueError(f"env.{name} must be one of {list(choices)}, got {getattr(self, name)!r}")
-        if self.substeps < 1:
-            raise ValueError("env.substeps must be >= 1")
+        check_fields(self, "env", ENV_RANGES)
         if not 0.0 < self.action_smoothing <= 1.0:
             raise ValueError("action_smoothing (beta) must be in (0, 1]")
         if self.failure_starts.enabled and self.kinematic != "playback":

@@ -5,6 +5,28 @@ from __future__ import annotations
 
 import dataclasses
 
+from physanim_jax.checks import NON_NEGATIVE, SECONDS, Range, check_fields
+
+MATCHING_RANGES = {
+    **dict.fromkeys(
+        (
+            "foot_position_weight", "foot_velocity_weight", "hip_velocity_weight", "trajectory_position_weight",
+            "trajectory_direction_weight", "exclude_window", "end_margin", "continuing_bias", "command_tolerance",
+        ),
+        NON_NEGATIVE,
+    ),  # fmt: skip
+    # Times: a halflife or window of 0 divides by zero, and inf never ends.
+    **dict.fromkeys(
+        (
+            "horizons", "heading_window", "search_every", "inertialization_halflife", "root_velocity_halflife",
+            "trajectory_halflife", "command_interval",
+        ),
+        SECONDS,
+    ),  # fmt: skip
+    "speed_range": Range(0, 100, open_low=True, unit="m/s"),
+}
+"""The numbers each `MatchingConfig` field takes (`checks.check_fields`)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class MatchingConfig:
@@ -76,6 +98,7 @@ class MatchingConfig:
     """An explicit command differing from the last by more than this (rad, m/s) forces a search."""
 
     def __post_init__(self):
+        check_fields(self, "env.matching", MATCHING_RANGES)
         lo, hi = self.rate_range
         if not 0.25 <= lo <= hi <= 2.0:
             raise ValueError(f"env.matching.rate_range must satisfy 0.25 <= low <= high <= 2, got {list(self.rate_range)}")

@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from physanim_jax.checks import MAX_SECONDS
+
 LN2 = 0.6931471805599453
 
 
@@ -146,6 +148,14 @@ class JoystickError(ValueError):
     """A joystick script that cannot be read; the message is one line naming the file."""
 
 
+MAX_SCRIPT_BYTES = 16 * 2**20
+"""Largest joystick script read: an hour of rows at 30 Hz is about 4 MB."""
+
+MAX_INPUT = 100.0
+"""Largest size of an input value: speeds (m/s), angles (rad) and flags are all far below it,
+and float32 holds it exactly enough (1e308 would become inf there)."""
+
+
 class JoystickScript(NamedTuple):
     """A scripted input: at `times` [N] (s, ascending from 0) the input vector becomes `values`
     [N, I] (in `names` order) and holds until the next row; the script ends at `times[-1]`."""
@@ -166,9 +176,14 @@ class JoystickScript(NamedTuple):
 
 def _script_rows(path: str) -> list[dict]:
     with open(path, encoding="utf-8") as f:
-        text = f.read()
+        text = f.read(MAX_SCRIPT_BYTES + 1)  # bounded: the path may be /dev/zero
+    if len(text) > MAX_SCRIPT_BYTES:
+        raise ValueError(f"larger than {MAX_SCRIPT_BYTES // 2**20} MB; a joystick script is a few rows per second")
     if path.lower().endswith(".json"):
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except RecursionError:
+            raise ValueError("nested too deeply (a joystick script is a flat list of rows)") from None
         rows = data.get("inputs") if isinstance(data, dict) else data
         if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
             raise ValueError('expected a list of {"time": seconds, <input>: value} rows (or {"inputs": [...]})')
@@ -212,6 +227,8 @@ def load_joystick(path: str | os.PathLike, names: Sequence[str]) -> JoystickScri
                     current[i] = float(row[name])
             if not (np.isfinite(t) and np.isfinite(current).all()):
                 raise ValueError(f"row {n}: time and values must be finite numbers")
+            if t > MAX_SECONDS or np.abs(current).max() > MAX_INPUT:
+                raise ValueError(f"row {n}: times must be at most {MAX_SECONDS:g} s and input values within +-{MAX_INPUT:g}")
             if t < 0 or (times and t < times[-1]):
                 raise ValueError(f"row {n}: times must start at 0 or later and never decrease, got {t:g}")
             times.append(t)

@@ -42,6 +42,7 @@ from flax import struct
 
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, _compose, playback_pose
 from physanim_jax.rig import quat
+from physanim_jax.rig.skeleton import short
 
 NUM_FLAGS = 2
 """Flags the observation holds (`env.observations`' "controller_flags" term)."""
@@ -55,6 +56,25 @@ SYNC = -1.0
 
 class StateMachineError(ValueError):
     """A state machine description that cannot be compiled; the message is one line naming the file."""
+
+
+MAX_YAML_BYTES = 2**20
+"""Size of a state machine YAML file (the bundled one is 2 KB): bounds what parsing it can cost."""
+MAX_MESSAGE = 300
+"""Characters of an error message after the file name: a value is quoted, never printed whole."""
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """PyYAML's safe loader without aliases (`*name`): 2.8 KB of nested aliases ("billion
+    laughs") make a value of billions of elements, which any check or message then walks. A
+    state machine never needs one."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            problem = f"aliases (*{event.anchor[:40]}) are not read: write the value out"
+            raise yaml.composer.ComposerError(None, None, problem, event.start_mark)
+        return super().compose_node(parent, index)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -168,7 +188,8 @@ _CONDITION = re.compile(rf"^\s*(?:(not)\s+|(!))?\s*([A-Za-z_]\w*)\s*(?:(<=|>=|<|
 
 
 def _fail(source: str, where: str, problem: str) -> StateMachineError:
-    return StateMachineError(f"{source}: {where}: {problem}" if where else f"{source}: {problem}")
+    text = " ".join(f"{where}: {problem}".split()) if where else " ".join(problem.split())
+    return StateMachineError(f"{source}: {text if len(text) <= MAX_MESSAGE else text[: MAX_MESSAGE - 3] + '...'}")
 
 
 def _keys(source: str, where: str, d: Any, allowed: set[str], required: set[str] = frozenset()) -> dict:
@@ -176,17 +197,17 @@ def _keys(source: str, where: str, d: Any, allowed: set[str], required: set[str]
         raise _fail(source, where, f"expected a mapping, got {type(d).__name__}")
     unknown = sorted(set(d) - allowed)
     if unknown:
-        raise _fail(source, where, f"unknown key {unknown[0]!r} (allowed: {', '.join(sorted(allowed))})")
+        raise _fail(source, where, f"unknown key {short(unknown[0], 60)} (allowed: {', '.join(sorted(allowed))})")
     missing = sorted(required - set(d))
     if missing:
-        raise _fail(source, where, f"missing key {missing[0]!r}")
+        raise _fail(source, where, f"missing key {short(missing[0], 60)}")
     return d
 
 
 def _condition(source: str, where: str, text: Any) -> Condition:
     m = _CONDITION.match(text) if isinstance(text, str) else None
     if m is None or (m.group(4) and (m.group(1) or m.group(2))):
-        raise _fail(source, where, f"bad condition {text!r} (expected 'input > 1.5', 'flag' or 'not flag')")
+        raise _fail(source, where, f"bad condition {short(text, 60)} (expected 'input > 1.5', 'flag' or 'not flag')")
     name, op, value = m.group(3), m.group(4), m.group(5)
     if op is None:
         return Condition(name, "<" if (m.group(1) or m.group(2)) else ">", 0.5)
@@ -199,19 +220,19 @@ def _conditions(source: str, where: str, items: Any) -> tuple[Condition, ...]:
     if isinstance(items, str):
         items = [items]
     if not isinstance(items, list):
-        raise _fail(source, where, f"conditions must be a list, got {items!r}")
+        raise _fail(source, where, f"conditions must be a list, got {short(items, 60)}")
     return tuple(_condition(source, where, c) for c in items)
 
 
 def _number(source: str, where: str, key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise _fail(source, where, f"{key} must be a number, got {value!r}")
+        raise _fail(source, where, f"{key} must be a number, got {short(value, 60)}")
     return float(value)
 
 
 def _mapping(source: str, where: str, d: Any) -> dict:
     if not isinstance(d, dict):
-        raise _fail(source, where, f"expected a mapping of names, got {d!r}")
+        raise _fail(source, where, f"expected a mapping of names, got {short(d, 60)}")
     return d
 
 
@@ -223,7 +244,7 @@ def _machine(source: str, path: str, d: Any) -> MachineSpec:
         s = {"clip": s} if isinstance(s, str) else s
         s = _keys(source, where, s, {"clip", "loop"}, {"clip"})
         if "loop" in s and not isinstance(s["loop"], bool):
-            raise _fail(source, where, f"loop must be true or false, got {s['loop']!r}")
+            raise _fail(source, where, f"loop must be true or false, got {short(s['loop'], 60)}")
         states.append(StateSpec(str(name), str(s["clip"]), s.get("loop")))
     children = _mapping(source, f"machine {path} machines", d.get("machines") or {})
     machines = tuple(_machine(source, f"{path}/{name}", m) for name, m in children.items())
@@ -239,7 +260,7 @@ def _machine(source: str, path: str, d: Any) -> MachineSpec:
             raise _fail(source, f"machine {path} entry", "the last entry is the default and must have no conditions")
         entries = tuple(entries)
     else:
-        raise _fail(source, f"machine {path}", f"entry must be a state name or a list of {{to, conditions}}, got {entry!r}")
+        raise _fail(source, f"machine {path}", f"entry must be a state name or a list of {{to, conditions}}, got {short(entry, 60)}")
     transitions = []
     if not isinstance(d.get("transitions") or [], list):
         raise _fail(source, f"machine {path} transitions", "must be a list")
@@ -287,13 +308,13 @@ def parse_state_machine_config(data: Any, source: str = "<memory>") -> StateMach
     if not (isinstance(interval, list) and len(interval) == 2) or not 0 < _number(
         source, "command_interval", "low", interval[0]
     ) <= _number(source, "command_interval", "high", interval[1]):
-        raise _fail(source, "command_interval", f"must be [low, high] seconds with 0 < low <= high, got {interval!r}")
+        raise _fail(source, "command_interval", f"must be [low, high] seconds with 0 < low <= high, got {short(interval, 60)}")
     start = d.get("start", "random")
     if start not in ("entry", "random"):
-        raise _fail(source, "start", f"must be 'entry' or 'random', got {start!r}")
+        raise _fail(source, "start", f"must be 'entry' or 'random', got {short(start, 60)}")
     flags = d.get("flags") or []
     if not isinstance(flags, list) or len(flags) > NUM_FLAGS:
-        raise _fail(source, "flags", f"must be a list of at most {NUM_FLAGS} flag inputs, got {flags!r}")
+        raise _fail(source, "flags", f"must be a list of at most {NUM_FLAGS} flag inputs, got {short(flags, 60)}")
     return StateMachineConfig(
         inputs=tuple(inputs),
         root=_machine(source, "root", d["machine"]),
@@ -311,10 +332,20 @@ def read_state_machine_yaml(path: str | os.PathLike) -> Any:
     `StateMachineError`, one line naming it)."""
     source = os.fspath(path)
     try:
-        with open(source, encoding="utf-8") as f:
-            return yaml.safe_load(f)
-    except (OSError, yaml.YAMLError) as e:
-        raise StateMachineError(f"{source}: {' '.join(str(e).split())}") from None
+        with open(source, "rb") as f:
+            data = f.read(MAX_YAML_BYTES + 1)
+    except OSError as e:
+        raise _fail(source, "", f"cannot read file: {e.strerror or e}") from None
+    if len(data) > MAX_YAML_BYTES:
+        raise _fail(source, "", f"file is over {MAX_YAML_BYTES // 2**10} KiB; a state machine is at most that")
+    try:
+        return yaml.load(data.decode("utf-8"), Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader
+    except UnicodeDecodeError as e:
+        raise _fail(source, "", f"not UTF-8 text (byte {e.start:,})") from None
+    except RecursionError:
+        raise _fail(source, "", "nested too deeply") from None
+    except yaml.YAMLError as e:
+        raise _fail(source, "", str(e)) from None
 
 
 def load_state_machine_config(path: str | os.PathLike) -> StateMachineConfig:
@@ -412,13 +443,13 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
         names = [s.name for s in m.states] + [c.name for c in m.machines]
         dup = {n for n in names if names.count(n) > 1} | ({"any", "exit"} & set(names))
         if dup:
-            raise _fail(src, f"machine {path}", f"duplicate or reserved state name {sorted(dup)[0]!r}")
+            raise _fail(src, f"machine {path}", f"duplicate or reserved state name {short(sorted(dup)[0], 60)}")
         for s in m.states:
             p = f"{path}/{s.name}"
             if s.clip not in clip_names:
-                raise _fail(src, f"state {p}", f"unknown clip {s.clip!r} (loaded: {', '.join(clip_names)})")
+                raise _fail(src, f"state {p}", f"unknown clip {short(s.clip, 60)} (loaded: {', '.join(clip_names)})")
             if s.loop and not cyclic[clip_names.index(s.clip)]:
-                raise _fail(src, f"state {p}", f"loop: true but clip {s.clip!r} is not cyclic")
+                raise _fail(src, f"state {p}", f"loop: true but clip {short(s.clip, 60)} is not cyclic")
             nodes[p] = (s, path)
             leaves.append((p, s))
         for c in m.machines:
@@ -436,7 +467,7 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
     def check(where: str, conditions: tuple[Condition, ...]):
         for c in conditions:
             if c.input not in inputs:
-                raise _fail(src, where, f"bad condition: unknown input {c.input!r} (inputs: {', '.join(inputs)})")
+                raise _fail(src, where, f"bad condition: unknown input {short(c.input, 60)} (inputs: {', '.join(inputs)})")
 
     def resolve(machine: str, name: str, where: str, seen: tuple = ()) -> list[tuple[tuple[Condition, ...], int]]:
         """(extra conditions, leaf) choices for going to `name` inside `machine`, in order."""
@@ -451,7 +482,7 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
         path = machine if name == "" else f"{machine}/{name}"
         if path not in nodes:
             known = [s.name for s in nodes[machine][0].states] + [c.name for c in nodes[machine][0].machines]
-            raise _fail(src, where, f"unknown state {name!r} in {machine} (known: {', '.join(known + ['exit'])})")
+            raise _fail(src, where, f"unknown state {short(name, 60)} in {machine} (known: {', '.join(known + ['exit'])})")
         spec = nodes[path][0]
         if isinstance(spec, StateSpec):
             return [((), leaf_index[path])]
@@ -473,7 +504,7 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
                 source, rank = leaves_under(path), -1
             elif t.source in ("exit",) or f"{path}/{t.source}" not in nodes or "/" in t.source:
                 known = [s.name for s in spec.states] + [c.name for c in spec.machines]
-                raise _fail(src, where, f"unknown state {t.source!r} in {path} (known: {', '.join(known + ['any'])})")
+                raise _fail(src, where, f"unknown state {short(t.source, 60)} in {path} (known: {', '.join(known + ['any'])})")
             else:
                 node = nodes[f"{path}/{t.source}"][0]
                 source = leaves_under(f"{path}/{t.source}")
@@ -481,7 +512,7 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
             dest_path = path
             for part in t.destination.split("/")[:-1]:  # "ground/run": walk down, resolve the last
                 if f"{dest_path}/{part}" not in nodes or not isinstance(nodes[f"{dest_path}/{part}"][0], MachineSpec):
-                    raise _fail(src, where, f"unknown state {t.destination!r} in {path}")
+                    raise _fail(src, where, f"unknown state {short(t.destination, 60)} in {path}")
                 dest_path = f"{dest_path}/{part}"
             for extra, leaf in resolve(dest_path, t.destination.split("/")[-1], where):
                 name = f"{path}: {t.source} -> {t.destination}" + (f" (entry {leaves[leaf][0].removeprefix('root/')})" if extra else "")
@@ -506,7 +537,7 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
         if name is None:
             return -1
         if name not in inputs or (flag and config.inputs[inputs[name]].kind != "flag"):
-            raise _fail(src, "flags" if flag else "velocity", f"unknown {'flag ' if flag else ''}input {name!r} (inputs: {', '.join(inputs)})")
+            raise _fail(src, "flags" if flag else "velocity", f"unknown {'flag ' if flag else ''}input {short(name, 60)} (inputs: {', '.join(inputs)})")
         return inputs[name]
 
     flag_index = [index(f, True) for f in config.flags] + [-1] * (NUM_FLAGS - len(config.flags))

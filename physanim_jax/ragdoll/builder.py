@@ -281,13 +281,13 @@ def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdol
     model, data = _rest_pose(spec)
     if config.self_collision:
         _exclude_touching(spec, model, data)
-    body_ids = np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
+    body_ids = np.array([_element_id(model, mujoco.mjtObj.mjOBJ_BODY, n) for n in names])
     hinges = [hinge_name(names[b], a) for b, a in hinge_rows]
     kp, kd, force = _servo_gains(model, data, body_ids, hinge_rows, hinges, topo.extent, config)
     _add_actuators(spec, hinge_rows, hinges, kp, kd, force, rom, config)
     model, xml = _compile(spec)
 
-    joint_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in hinges]
+    joint_ids = [_element_id(model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in hinges]
     hinge_body = np.array([b for b, _ in hinge_rows], int)
     hinge_axis = np.array([a for _, a in hinge_rows], int)
     return Ragdoll(
@@ -438,7 +438,7 @@ def _servo_gains(
     com_height = float(data.subtree_com[body_ids[0], 2])
     min_inertia = max(config.min_inertia, config.min_stiffness_fraction * total_mass * 9.81 * com_height / config.omega**2)
     for (b, _), name in zip(hinge_rows, hinges):
-        jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+        jid = _element_id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
         inertia = max(_subtree_inertia(model, data, body_ids[b], data.xanchor[jid], data.xaxis[jid]), min_inertia)
         kp.append(config.omega**2 * inertia)
         kd.append(2.0 * config.zeta * config.omega * inertia)
@@ -466,6 +466,15 @@ def _add_actuators(
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-f, f]
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+
+
+def _element_id(model: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
+    """The id of element `name`; ValueError where MuJoCo has none, instead of its -1, which
+    indexes the last element (observations and written animation would use the wrong joint)."""
+    i = mujoco.mj_name2id(model, kind, name)
+    if i < 0:
+        raise ValueError(f"the compiled model has no {kind.name.removeprefix('mjOBJ_').lower()} named {name!r}")
+    return i
 
 
 def _compile(spec: mujoco.MjSpec) -> tuple[mujoco.MjModel, str]:

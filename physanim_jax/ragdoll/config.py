@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from physanim_jax.checks import COUNT, FRACTION, NON_NEGATIVE, POSITIVE, Range, check_fields
+
 # Names that mark fingers, facial helpers and tool sockets in common rigs (Mixamo, CMU,
 # UE/Unity humanoids, Blender Rigify). Matched case-insensitively against joint names.
 DEFAULT_PRUNE = (
@@ -20,6 +22,31 @@ DEFAULT_PRUNE = (
     r"nub$",
     r"end$",
 )
+
+
+RAGDOLL_RANGES = {
+    **dict.fromkeys(("dof_threshold_deg", "limit_margin_deg"), Range(0, 180, unit="degrees")),
+    **dict.fromkeys(
+        (
+            "radius_fraction", "radius", "head_radius_fraction", "torso_radius_fraction", "hip_span_factor",
+            "min_foot_length_fraction", "foot_width_fraction", "foot_height_fraction", "leaf_length_fraction", "density", "omega",
+            "max_servo_omega_dt",
+        ),
+        POSITIVE,
+    ),  # fmt: skip
+    **dict.fromkeys(
+        (
+            "merge_length", "min_radius", "torso_min_radius_fraction", "min_foot_height", "zeta", "min_inertia",
+            "min_stiffness_fraction", "max_torque_angle", "torque_cap_fraction", "armature", "friction",
+        ),
+        NON_NEGATIVE,
+    ),  # fmt: skip
+    "foot_zone_fraction": FRACTION,
+    # Above 0.1 s no servo is stable; below 0.1 ms a second of motion is 10,000 steps.
+    "timestep": Range(1e-4, 0.1, unit="seconds"),
+    **dict.fromkeys(("solver_iterations", "ls_iterations"), Range(1, 1000, integer=True)),
+}
+"""The numbers each `RagdollConfig` field takes (`checks.check_fields`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,5 +152,4 @@ class RagdollConfig:
     def __post_init__(self):
         if self.radius_rule not in ("fraction", "fixed"):
             raise ValueError(f"radius_rule must be 'fraction' or 'fixed', got {self.radius_rule!r}")
-        if self.max_servo_omega_dt <= 0 or self.timestep <= 0:
-            raise ValueError("ragdoll.max_servo_omega_dt and ragdoll.timestep must be > 0")
+        check_fields(self, "ragdoll", RAGDOLL_RANGES)

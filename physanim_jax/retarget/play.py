@@ -46,6 +46,17 @@ class PlayResult(NamedTuple):
     reference_qpos: np.ndarray
 
 
+CYCLIC_SECONDS = 10.0
+"""Default span of a cyclic clip in `play`, `render` and `view` (one loop of the DeepMimic walk lasts 1.3 s)."""
+
+def default_duration(motion, duration: float | None, scripted: bool) -> float | None:
+    """The span to play: `duration` if given; a cyclic clip's `CYCLIC_SECONDS` (several loops,
+    not one) unless a joystick script sets the span; else None (to the clip's end)."""
+    if duration is None and not scripted and motion.cyclic:
+        return CYCLIC_SECONDS
+    return duration
+
+
 def load_motions_for(policy: LoadedPolicy, paths: Sequence[str | os.PathLike]) -> list[Motion]:
     """Clips of the checkpoint's rig read from `paths` (RigImportError if another rig's)."""
     rig = policy.ragdoll.rig

@@ -10,7 +10,9 @@ stops with that advice.
 
 from __future__ import annotations
 
+import math
 import os
+import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -36,16 +38,6 @@ def _renderer(model, width: int, height: int):
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 """What `render` writes, chosen by the output's suffix."""
-
-CYCLIC_SECONDS = 10.0
-"""Default render length of a cyclic clip (one loop of the DeepMimic walk lasts 1.3 s)."""
-
-def default_duration(motion, duration: float | None, scripted: bool) -> float | None:
-    """The span to render: `duration` if given; a cyclic clip's `CYCLIC_SECONDS` (several loops,
-    not one) unless a joystick script sets the span; else None (to the clip's end)."""
-    if duration is None and not scripted and motion.cyclic:
-        return CYCLIC_SECONDS
-    return duration
 
 
 REFERENCE_RGBA = (0.30, 0.55, 0.90, 1.0)
@@ -97,12 +89,15 @@ def _rgb(rgba) -> tuple[int, int, int]:
     return tuple(int(round(255 * c)) for c in rgba[:3])
 
 
-def render_frames(result: PlayResult, width: int = 320, height: int = 320, overlay: bool = False, frames: Sequence[int] | None = None) -> np.ndarray:
+def render_frames(
+    result: PlayResult, width: int = 320, height: int = 320, overlay: bool = False, frames: Sequence[int] | None = None, progress: bool = False
+) -> np.ndarray:
     """[T, height, W, 3] uint8 frames of a play result: the reference ragdoll (blue) and the
     simulated one (orange), side by side (W = 2 width, each panel labelled, its camera following
     its own root) or overlaid in one panel (W = width, the camera following the simulated root);
     each frame shows the tracking error, and "fell" from the frame the episode would have ended.
-    `frames`: only these frame indices (default: all)."""
+    `frames`: only these frame indices (default: all). `progress`: a bar on stderr when it is a
+    terminal (software GL draws about a frame a second)."""
     import mujoco
     from PIL import Image
 
@@ -131,7 +126,10 @@ def render_frames(result: PlayResult, width: int = 320, height: int = 320, overl
         renderer.update_scene(data, camera)
 
     try:
-        for i, t in enumerate(indices):
+        from tqdm import tqdm
+
+        bar = tqdm(indices, desc="rendering", unit="frame", file=sys.stderr, disable=None if progress else True, leave=False)
+        for i, t in enumerate(bar):
             ref, sim = result.reference_qpos[t], result.simulated_qpos[t]
             if overlay:
                 draw(sim, SIMULATED_RGBA, sim)
@@ -153,7 +151,7 @@ def render_frames(result: PlayResult, width: int = 320, height: int = 320, overl
             if overlay:
                 _label(image, "reference", (margin, margin), _rgb(REFERENCE_RGBA), font)
                 _label(image, "simulated", (margin + width // 2, margin), _rgb(SIMULATED_RGBA), font)
-            status = f"{100 * result.tracking_error[t]:.1f} cm  {t / result.simulated.fps:.1f} s"
+            status = f"position error {100 * result.tracking_error[t]:.1f} cm   t {t / result.simulated.fps:.1f} s"
             _label(image, status, (margin, height - margin - font.size - 2), (235, 235, 235), font)
             if result.failed_at is not None and t >= result.failed_at:
                 _label(image, "fell", (panels * width - margin - 3 * font.size, height - margin - font.size - 2), (240, 70, 60), font)
@@ -171,18 +169,36 @@ def check_video(out: str | os.PathLike) -> Path:
     return out
 
 
+GIF_FPS = 15.0
+"""The most frames per second a GIF keeps: half of a 30 Hz clip's, half the bytes (a GIF has no
+motion compression, so each frame costs about the same), and still smooth for a preview to send."""
+
+
+def gif_timing(num_frames: int, fps: float) -> tuple[list[int], list[int]]:
+    """(frame indices kept, each one's delay in ms) for a GIF of `num_frames` at `fps`: at most
+    `GIF_FPS` frames a second, and delays in GIF's whole hundredths of a second that add up to
+    the clip's true length (30 Hz alone would round to 30 ms frames and play 11% fast)."""
+    step = max(1, math.ceil(fps / GIF_FPS - 1e-9))
+    kept = list(range(0, num_frames, step))
+    ends = [round(100.0 * min(i + step, num_frames) / fps) for i in kept]  # each kept frame's end, in hundredths
+    delays = [10 * (end - start) for start, end in zip([0, *ends[:-1]], ends)]
+    return kept, [max(d, 10) for d in delays]
+
+
 def write_video(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
-    """`frames` [T, H, W, 3] uint8 at `fps` as an animated GIF or an H.264 MP4 (by the suffix,
-    through imageio-ffmpeg's own ffmpeg binary), written atomically."""
+    """`frames` [T, H, W, 3] uint8 at `fps` as an animated GIF (`gif_timing`'s frames and
+    delays) or an H.264 MP4 (by the suffix, through imageio-ffmpeg's own ffmpeg binary), written
+    atomically."""
     from physanim_jax.io import atomic_open
 
     out = check_video(out)
     if out.suffix.lower() == ".gif":
         from PIL import Image
 
-        images = [Image.fromarray(f) for f in frames]
+        kept, delays = gif_timing(len(frames), fps)
+        images = [Image.fromarray(frames[i]) for i in kept]
         with atomic_open(out, "wb") as f:
-            images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=int(round(1000.0 / fps)), loop=0)
+            images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=delays, loop=0, optimize=True)
         return out
     import imageio_ffmpeg
 

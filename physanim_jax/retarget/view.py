@@ -32,6 +32,15 @@ def _script_text(text: str) -> str:
     return text.replace("</", "<\\/")
 
 
+def _script_json(data: dict) -> str:
+    """`data` as JSON safe inside a <script> element: every "<", ">" and "&" as a \\u escape (they
+    only occur in strings, where the escape is the same character). Escaping "</" alone is not
+    enough: a title holding "<!--<script" makes the HTML parser take the element's own
+    "</script>" as the inner one's and run the page's code on as data, leaving it blank."""
+    text = json.dumps(data, separators=(",", ":"))
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
 def view_data(result: PlayResult, title: str, reference_only: bool = False) -> dict:
     """What the viewer draws: each body collider's kind and size, and per frame each collider's
     world pose (x, y, z, qw, qx, qy, qz) in both characters, the simulated root and the error (m).
@@ -92,8 +101,8 @@ def write_view(result: PlayResult, out: str | os.PathLike, title: str, reference
     out = check_html(out)
     page = (VIEWER / "viewer.html").read_text(encoding="utf-8")
     three = (VIEWER / "three.module.min.js").read_text(encoding="utf-8")
-    data = json.dumps(view_data(result, title, reference_only), separators=(",", ":"))
-    parts = {"TITLE": html.escape(title), "DATA": _script_text(data), "THREE": _script_text(three)}
+    data = _script_json(view_data(result, title, reference_only))
+    parts = {"TITLE": html.escape(title), "DATA": data, "THREE": _script_text(three)}
     # One pass: the inlined texts are never searched for placeholders themselves.
     page = re.sub(r"__(TITLE|DATA|THREE)__", lambda m: parts[m.group(1)], page)
     atomic_write_text(out, page)

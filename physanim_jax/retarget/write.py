@@ -38,12 +38,22 @@ def check_output(out: str | os.PathLike) -> Path:
     return out
 
 
+def result_paths(out: str | os.PathLike) -> list[Path]:
+    """The files `write_result` writes for `out`: OUT alone, or for BVH also OUT_reference.bvh
+    and OUT_tracking_error.csv (so a command can refuse to replace any of them first)."""
+    out = Path(out)
+    if out.suffix.lower() != ".bvh":
+        return [out]
+    return [out, out.with_name(f"{out.stem}_reference.bvh"), out.with_name(f"{out.stem}_tracking_error.csv")]
+
+
 def write_result(result: PlayResult, out: str | os.PathLike) -> list[Path]:
-    """Write `result` at `out` (format by extension, see the module doc); the paths written."""
+    """Write `result` at `out` (format by extension, see the module doc); the paths written
+    (`result_paths`)."""
     tracks = {"simulated": result.simulated, "reference": result.reference}
     written = write_tracks(result.rig, tracks, out, extra={"simulated": {"tracking_error": result.tracking_error}})
     if Path(out).suffix.lower() == ".bvh":
-        csv = Path(out).with_name(f"{Path(out).stem}_tracking_error.csv")
+        csv = result_paths(out)[2]
         dt = 1.0 / result.simulated.fps
         atomic_write_text(
             csv,

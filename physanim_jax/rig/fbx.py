@@ -249,7 +249,10 @@ def _open_scene(path: str) -> ufbx.Scene:
         return ufbx.load_file(
             path,
             ignore_geometry=True,
+            # No media: neither what the file embeds nor the files it names (textures, videos,
+            # geometry caches by "RelativeFilename"), which may lie anywhere; only the file is read.
             ignore_embedded=True,
+            load_external_files=False,
             file_format=ufbx.FileFormat.FBX,
             inherit_mode_handling=ufbx.InheritModeHandling.HELPER_NODES,
         )

@@ -9,8 +9,13 @@ What it reads, in glTF's own conventions:
 - Matrices are column-vector (`parent_world @ local`), stored column-major; quaternions are
   (x, y, z, w); the world is Y-up and the unit is the metre.
 - The skeleton is the joint tree of the first skin (of the one with the most joints when there
-  are several). Each joint's rest pose is its node's TRS (or `matrix`), as the Khronos viewer
-  shows it; inverseBindMatrices only bind the mesh and are not read.
+  are several); without a skin (Blender's armature exported without a mesh), the hierarchy of
+  the animated nodes (`_animated_skeleton`). Each joint's rest pose is its node's TRS (or
+  `matrix`), as the Khronos viewer shows it; inverseBindMatrices only bind the mesh and are not
+  read.
+- Buffers and images in files are read only from the glTF's own folder or below
+  (`skeleton.referenced_file`): a file is untrusted, and what it references ends in `save_gltf`'s
+  output.
 - The nodes above the skeleton root (e.g. Blender's armature object) are folded into the root
   joint, so the world pose is what a glTF viewer shows.
 
@@ -53,6 +58,8 @@ from physanim_jax.rig.skeleton import (
     locals_from_world,
     naming,
     parse_json,
+    read_referenced,
+    referenced_file,
     short,
     topological_order,
     unique_name,
@@ -74,7 +81,7 @@ _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "M
 _PATHS = {"translation": 3, "rotation": 4, "scale": 3}
 _INTERPOLATIONS = ("LINEAR", "STEP", "CUBICSPLINE")
 # The top-level arrays read here; each must hold objects.
-_ARRAYS = ("nodes", "skins", "animations", "accessors", "bufferViews", "buffers")
+_ARRAYS = ("nodes", "skins", "animations", "accessors", "bufferViews", "buffers", "images")
 # Extensions that change how buffers are read: without them the animation bytes are garbage.
 _UNREADABLE = ("EXT_meshopt_compression", "KHR_meshopt_compression")
 # Frames composed at once when reading a clip: bounds the [frames, nodes, 4, 4] matrices.
@@ -85,11 +92,12 @@ _DATA_URI = "data:application/octet-stream;base64,"
 
 
 class _File(NamedTuple):
-    """A glTF file in memory: its JSON (every top-level array checked to hold objects) and
-    every buffer's bytes."""
+    """A glTF file in memory: its JSON (every top-level array checked to hold objects), every
+    buffer's bytes and, where asked for (`_read_file`), the bytes of images in files."""
 
     raw: dict
     buffers: list[bytes]
+    images: dict[int, bytes]  # image index -> its file's bytes
 
     def get(self, key: str) -> list[dict]:
         """The top-level array `key` ("nodes", "accessors"...), [] when absent."""
@@ -99,13 +107,16 @@ class _File(NamedTuple):
 # --- reading the file --------------------------------------------------------------------
 
 
-def _read_file(path: str) -> _File:
-    """The .glb or .gltf at `path`, container, JSON and buffers checked."""
+def _read_file(path: str, images: bool = False) -> _File:
+    """The .glb or .gltf at `path`, container, JSON, buffers and image references checked; with
+    `images`, the bytes of the images in files too (what `save_gltf` embeds)."""
     try:
         with open(path, "rb") as f:
-            data = f.read()
+            data = f.read(LIMITS.max_file_bytes + 1)
     except OSError as e:
         raise RigImportError(path, f"cannot read file: {e.strerror or e}") from None
+    if len(data) > LIMITS.max_file_bytes:
+        raise RigImportError(path, f"file is over {LIMITS.max_file_bytes // 2**20} MiB; at most that much is read")
     if data[:4] == _GLB_MAGIC:
         text, blob = _split_glb(data, path)
     elif path.lower().endswith(".glb"):
@@ -113,7 +124,7 @@ def _read_file(path: str) -> _File:
     else:
         text, blob = _decode_json_text(data, path, "file"), None
     raw = _parse_json(text, path)
-    return _File(raw, _buffers(raw, blob, os.path.dirname(os.path.abspath(path)), path))
+    return _File(raw, _buffers(raw, blob, path), _images(raw, path, images))
 
 
 def _split_glb(data: bytes, path: str) -> tuple[str, bytes | None]:
@@ -166,11 +177,14 @@ def _parse_json(text: str, path: str) -> dict:
     return raw
 
 
-def _buffers(raw: dict, blob: bytes | None, folder: str, path: str) -> list[bytes]:
-    """Every buffer's bytes: the GLB BIN chunk, a data URI or a file relative to `folder`."""
+def _buffers(raw: dict, blob: bytes | None, path: str) -> list[bytes]:
+    """Every buffer's bytes: the GLB BIN chunk, a data URI or a file in the glTF's folder (at
+    most its byteLength read)."""
     out = []
     for i, buf in enumerate(raw.get("buffers", [])):
-        uri = buf.get("uri")
+        uri, length = buf.get("uri"), buf.get("byteLength")
+        if not _whole(length):
+            raise RigImportError(path, f"buffer {i} has no valid byteLength")
         if uri is None:
             if blob is None or i != 0:
                 raise RigImportError(path, f"buffer {i} has no uri and the file has no GLB binary chunk for it")
@@ -179,11 +193,10 @@ def _buffers(raw: dict, blob: bytes | None, folder: str, path: str) -> list[byte
             raise RigImportError(path, f"buffer {i} has a uri that is not a string")
         elif uri.startswith("data:"):
             data = _decode_data_uri(uri, path, i)
+        elif (file := _file_uri(uri)) is None:
+            raise RigImportError(path, f"buffer {i}: uri {short(uri)} is neither a data URI nor a file path")
         else:
-            data = _read_relative(folder, uri, path, i)
-        length = buf.get("byteLength")
-        if not _whole(length):
-            raise RigImportError(path, f"buffer {i} has no valid byteLength")
+            data = read_referenced(path, file, f"buffer {i}", length=length, percent_encoded=True)
         if len(data) < length:
             raise RigImportError(path, f"buffer {i} holds {len(data):,} bytes, its byteLength says {length:,} (truncated?)")
         out.append(data[:length])
@@ -200,16 +213,24 @@ def _decode_data_uri(uri: str, path: str, i: int) -> bytes:
         raise RigImportError(path, f"buffer {i}: the data URI is not valid base64") from None
 
 
-def _read_relative(folder: str, uri: str, path: str, i: int) -> bytes:
+def _file_uri(uri: str) -> str | None:
+    """The (still percent-encoded) file path of a URI without a scheme, else None (data:,
+    http:, file:...)."""
     parsed = urllib.parse.urlparse(uri)
-    if parsed.scheme or os.path.isabs(parsed.path):
-        raise RigImportError(path, f"buffer {i}: uri {short(uri)} is neither a data URI nor a relative file path")
-    file = os.path.join(folder, urllib.parse.unquote(parsed.path))
-    try:
-        with open(file, "rb") as f:
-            return f.read()
-    except OSError as e:
-        raise RigImportError(path, f"buffer {i}: cannot read {short(uri)}: {e.strerror or e}") from None
+    return None if parsed.scheme else parsed.path
+
+
+def _images(raw: dict, path: str, read: bool) -> dict[int, bytes]:
+    """image index -> the bytes of its file where `read` (missing files left out); every image
+    file reference is checked to stay in the glTF's folder either way, so that a file that
+    `save_gltf` would refuse is refused on import too. Data URIs and URLs are not files."""
+    out = {}
+    for i, image in enumerate(raw.get("images", [])):
+        uri = image.get("uri")
+        file = _file_uri(uri) if isinstance(uri, str) else None
+        if file is not None and referenced_file(path, file, f"image {i}", percent_encoded=True).is_file() and read:
+            out[i] = read_referenced(path, file, f"image {i}", percent_encoded=True)
+    return out
 
 
 def _index(value: Any, count: int, what: str, path: str, where: str | None = None) -> int:
@@ -399,24 +420,19 @@ def _nearest_rotations(m: np.ndarray) -> np.ndarray:
 class _Skeleton(NamedTuple):
     """The skin's joint tree as a rig: node indices and parents in rig order."""
 
-    skin: int
+    skin: int | None  # None: a skinless file's animated nodes
     nodes: list[int]  # [J] node of each joint, parents before children
     parents: np.ndarray  # [J]
     dropped: list[int]  # skin joint nodes outside the kept tree
 
 
-def _pick_skin(f: _File, path: str) -> int:
-    """The first skin, or the one with the most joints when there are several."""
+def _pick_skeleton(f: _File, parent: np.ndarray, path: str) -> _Skeleton:
+    """The first skin's joints, or those of the one with the most joints when there are several;
+    without a skin, the animated nodes' hierarchy."""
     if not f.get("skins"):
-        raise RigImportError(path, "no skin: the file has no skeleton (skins[].joints) to read")
+        return _animated_skeleton(f, parent, path)
     sizes = [len(s["joints"]) if isinstance(s.get("joints"), list) else 0 for s in f.get("skins")]
-    return int(np.argmax(sizes))
-
-
-def _skeleton(f: _File, skin: int, parent: np.ndarray, path: str) -> _Skeleton:
-    """The skin's joints as a tree in skin order (reordered stably where a child comes before its
-    parent): a joint's rig parent is its nearest ancestor node among the joints. Of several
-    trees (Blender adds a lone "neutral_bone" beside the armature's root), the largest."""
+    skin = int(np.argmax(sizes))
     where = f"skin {skin}"
     listed = f.get("skins")[skin].get("joints")
     joints = [_index(j, len(f.get("nodes")), "joint node", path, where) for j in listed] if isinstance(listed, list) else []
@@ -424,6 +440,48 @@ def _skeleton(f: _File, skin: int, parent: np.ndarray, path: str) -> _Skeleton:
         raise RigImportError(path, "the skin has no joints", where=where)
     if len(set(joints)) != len(joints):
         raise RigImportError(path, "the skin lists a joint node twice", where=where)
+    return _tree(skin, joints, parent, path, where)
+
+
+def _animated_skeleton(f: _File, parent: np.ndarray, path: str) -> _Skeleton:
+    """A skinless file's skeleton (what Blender writes for an armature without a mesh): the
+    nodes the animations move (translation, rotation or scale), the nodes between them and
+    their lowest common ancestor, and the unanimated leaf children of those without a mesh or
+    camera (bone tips, which become End Sites as a skin's "_end" joints do), in node order.
+    An unanimated scene root at the top (the armature object) is left out, as the nodes above
+    a skin's joints are: it folds into the root joint. Of several trees, the largest."""
+    nodes = f.get("nodes")
+    animated = set()
+    for anim in f.get("animations"):
+        channels = anim.get("channels")
+        for ch in channels if isinstance(channels, list) else []:  # malformed ones: `_channels` reports them
+            target = ch.get("target") if isinstance(ch, dict) else None
+            node = target.get("node") if isinstance(target, dict) else None
+            if _whole(node) and node < len(nodes) and isinstance(target.get("path"), str) and target["path"] in _PATHS:
+                animated.add(node)
+    if not animated:
+        raise RigImportError(path, "no skin and no animated node: the file has no skeleton (skins[].joints or animations) to read")
+    check_joint_count(path, len(animated), "animated nodes")
+    chain = _ancestry(sorted(animated), parent, path)  # they and their ancestors, parents first
+    below = dict.fromkeys(chain, 0)  # animated nodes at or below each
+    for n in reversed(chain):
+        below[n] += n in animated
+        if parent[n] >= 0:
+            below[int(parent[n])] += below[n]
+    shared = [n for n in chain if below[n] == len(animated)]  # a scene root down to the lowest common ancestor
+    joints = set(chain) - set(shared[:-1])
+    joints -= {n for n in joints if parent[n] < 0 and n not in animated}
+    tips = {
+        i for i, node in enumerate(nodes) if int(parent[i]) in joints and not node.get("children") and not {"mesh", "camera"} & set(node)
+    }
+    joints = sorted(joints | tips)
+    return _tree(None, joints, parent, path, "animated nodes")
+
+
+def _tree(skin: int | None, joints: list[int], parent: np.ndarray, path: str, where: str) -> _Skeleton:
+    """Joint nodes `joints` as a tree in their order (reordered stably where a child comes
+    before its parent): a joint's rig parent is its nearest ancestor node among the joints. Of
+    several trees (Blender adds a lone "neutral_bone" beside the armature's root), the largest."""
     check_joint_count(path, len(joints), where)
     _ancestry(joints, parent, path)  # rejects cycles before the walks below
     index = {n: k for k, n in enumerate(joints)}
@@ -634,7 +692,8 @@ def load_gltf(path: str | os.PathLike, scale: float | None = None) -> tuple[Rig,
 
     Skeleton: the joint tree of the skin with the most joints (the first of equals); skin joints
     in other trees are dropped (`source_info["dropped_joints"]`). Joints are in skin order, parents
-    first. When the file has animations, a leaf joint that none animates (an "_end" bone) becomes
+    first. A file without a skin gives the hierarchy of its animated nodes instead
+    (`_animated_skeleton`), in node order; it needs an animation. When the file has animations, a leaf joint that none animates (an "_end" bone) becomes
     the End Site of its parent, so a ragdoll sizes the parent's collider with it.
 
     Frames: glTF has key times, not a frame rate. Each clip is sampled uniformly from its first
@@ -645,7 +704,7 @@ def load_gltf(path: str | os.PathLike, scale: float | None = None) -> tuple[Rig,
     the root); properties a clip does not animate keep their rest value.
 
     `rig.source_info` holds what `save_gltf` needs to write back into the file: skin (the index
-    read), skins (how many the file has), joint_nodes (node index of each joint), end_site_nodes
+    read, None without a skin), skins (how many the file has), joint_nodes (node index of each joint), end_site_nodes
     (joint index -> node that became its End Site), dropped_joints, root_ancestors_world (4x4
     column-vector rest world matrix of the root joint's parent node, file units, Y-up), up_axis
     ("Y"), meters_per_unit (1.0), scale (the metres per unit used), scale_guessed,
@@ -659,7 +718,7 @@ def load_gltf(path: str | os.PathLike, scale: float | None = None) -> tuple[Rig,
 def _load_gltf(path: str, scale: float | None) -> tuple[Rig, list[Motion]]:
     f = _read_file(path)
     parent = _node_parents(f, path)
-    skel = _skeleton(f, _pick_skin(f, path), parent, path)
+    skel = _pick_skeleton(f, parent, path)
     scene = _scene(f, skel.nodes, parent, path)
     rest_world = _world(scene, 1, [], None)
     rest_t, rest_q = _joint_locals(scene, skel.nodes, skel.parents, rest_world, path)
@@ -777,7 +836,8 @@ def save_gltf(rig: Rig, tracks: Mapping[str, Motion], path: str | os.PathLike, s
     frame (Y-up, file units, the root relative to its ancestor nodes, the node's rest scale kept).
     A joint node written as a `matrix` is rewritten as its TRS, as animated nodes must be. Other
     buffers, and images in files beside the source, are embedded as data URIs (same bytes), so
-    the output stands alone wherever it is written.
+    the output stands alone wherever it is written; the source is read again with the importer's
+    checks, so a file it references outside its folder is a RigImportError, never copied.
 
     Without a source, a skeleton-only file: one node per joint (named after it, rest pose as its
     TRS, Y-up metres), one leaf node "<joint>_end" per End Site, a skin listing them (so
@@ -818,7 +878,7 @@ def _source_base(rig: Rig, source: str) -> _Base:
             f"{source}: rig {rig.name!r} comes from {rig.source_format or 'no'} file, not glTF; pass source=None for a skeleton-only glTF"
         )
     info = rig.source_info
-    f = _read_file(source)
+    f = _read_file(source, images=True)
     parent = _node_parents(f, source)
     nodes = [int(n) for n in info.get("joint_nodes", [])]
     if (
@@ -835,7 +895,7 @@ def _source_base(rig: Rig, source: str) -> _Base:
     raw = json.loads(json.dumps(f.raw))  # a copy to extend; the source's entries keep their values
     for n in nodes:
         _matrix_to_trs(raw["nodes"][n], scene.rest[n])
-    _embed_images(raw, os.path.dirname(os.path.abspath(source)))
+    _embed_images(raw, f.images)
     if not raw.get("buffers"):  # a skin without any accessor: the new keys need a buffer
         raw["buffers"] = [{"byteLength": 0}]
     starts = info.get("start_times") or [0.0]
@@ -871,18 +931,15 @@ def _matrix_to_trs(node: dict, trs: tuple[np.ndarray, np.ndarray, np.ndarray]) -
 _IMAGE_TYPES = {".png": "image/png", ".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".webp": "image/webp", ".ktx2": "image/ktx2"}
 
 
-def _embed_images(raw: dict, folder: str) -> None:
-    """Images in files beside the source as data URIs of the same bytes (missing files stay
-    references)."""
-    for image in raw.get("images", []):
-        uri = image.get("uri") if isinstance(image, dict) else None
-        if not isinstance(uri, str) or uri.startswith("data:") or urllib.parse.urlparse(uri).scheme:
-            continue
-        file = os.path.join(folder, urllib.parse.unquote(uri))
-        if os.path.isfile(file):
-            kind = image.get("mimeType") or _IMAGE_TYPES.get(os.path.splitext(file)[1].lower(), "application/octet-stream")
-            with open(file, "rb") as fh:
-                image["uri"] = f"data:{kind};base64," + base64.b64encode(fh.read()).decode("ascii")
+def _embed_images(raw: dict, images: Mapping[int, bytes]) -> None:
+    """The images read from files beside the source (`_File.images`: only what the importer's
+    checks let through) as data URIs of the same bytes; other references stay as they are."""
+    for i, data in images.items():
+        image = raw["images"][i]
+        kind = image.get("mimeType")
+        if not isinstance(kind, str) or not kind:
+            kind = _IMAGE_TYPES.get(os.path.splitext(_file_uri(image["uri"]) or "")[1].lower(), "application/octet-stream")
+        image["uri"] = f"data:{kind};base64," + base64.b64encode(data).decode("ascii")
 
 
 def _skeleton_base(rig: Rig) -> _Base:

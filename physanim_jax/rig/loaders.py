@@ -101,7 +101,11 @@ def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] 
             raise RigImportError(rig_path, "this is a DeepMimic motion clip; pass the character file (e.g. humanoid3d.txt) as the rig and the clip as a motion")
         rig, motions = deepmimic.load_deepmimic(rig_path, list(motion_paths))
     if not motions:
-        raise RigImportError(rig_path, "no animation: the rig needs at least one motion clip to derive its degrees of freedom")
+        raise RigImportError(
+            rig_path,
+            "no animation: the ragdoll's degrees of freedom come from at least one clip; pass one with --motion CLIP "
+            "(physanim ragdoll, reference) or rig.motions=[CLIP] (physanim train)",
+        )
     return rig, motions
 
 

@@ -15,7 +15,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import os
+import stat
+import unicodedata
+import urllib.parse
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,6 +65,9 @@ class ImportLimits:
     max_text_bytes: int = 128 * 2**20
     """Size of a BVH or DeepMimic text file, read whole into memory: any clip within
     `max_samples` fits (4,000,000 BVH samples of 3 channels at ~7 characters is 84 MB)."""
+    max_file_bytes: int = 2**30
+    """Size of a binary file read whole (a .glb), and of each file a rig file references (a
+    glTF buffer or image): 1 GiB, far more than a character's meshes and textures take."""
     max_message: int = 300
     """Characters of an error message after the file path, on one line."""
 
@@ -139,6 +147,11 @@ class Rig:
             raise ValueError(f"{self.source}: parents must be topologically ordered with a single root at 0")
         if len(set(self.joint_names)) != n:
             raise RigImportError(self.source, "joint names are not unique")
+        for name in self.joint_names:
+            # MuJoCo's XML turns a "\r" into "\n" (and so on), and the hinge named after the
+            # joint is then never found again.
+            if not isinstance(name, str) or any(unicodedata.category(c) == "Cc" for c in name):
+                raise RigImportError(self.source, f"joint name {short(name, 60)} holds a control character (a line break, tab...)")
         object.__setattr__(self, "parents", parents)
         object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64).reshape(n, 3))
         object.__setattr__(self, "rest_rotations", quat.normalize(np.asarray(self.rest_rotations).reshape(n, 4)))
@@ -276,6 +289,50 @@ def read_text(path: Any, errors: str = "strict") -> str:
     except UnicodeDecodeError as e:
         byte = data[e.start : e.start + 1]
         raise RigImportError(path, f"not UTF-8 text (byte {e.start:,} is {byte!r}): a binary or damaged file?") from None
+
+
+def referenced_file(path: Any, reference: str, what: str, percent_encoded: bool = False) -> Path:
+    """The file that `reference`, a path in the rig file `path` (relative to its folder, or
+    absolute; percent-decoded first when `percent_encoded`, as glTF URIs are), names, every
+    symlink resolved. RigImportError, one line naming `path`, `what` ("buffer 0") and the
+    reference, unless it lies in the rig file's folder or below and, where it exists, is a
+    regular file. A rig file is untrusted input: what it references is read into the import
+    and copied into written results, so "../../secret", "%2Fetc%2Fpasswd" or a link out of
+    the folder must not be followed, nor a device or FIFO (/dev/zero never ends, a FIFO blocks)."""
+    folder = Path(os.path.abspath(path)).parent.resolve()
+    try:
+        file = (folder / (urllib.parse.unquote(reference) if percent_encoded else reference)).resolve()
+    except (OSError, ValueError, RuntimeError):  # a NUL byte, a symlink loop
+        raise RigImportError(path, f"{what}: {short(reference, 60)} is not a usable file path") from None
+    if not file.is_relative_to(folder):
+        raise RigImportError(path, f"{what}: {short(reference, 60)} is outside the file's folder; only files in it or below are read")
+    if file.exists() and not file.is_file():
+        raise RigImportError(path, f"{what}: {short(reference, 60)} is not a regular file")
+    return file
+
+
+def read_referenced(path: Any, reference: str, what: str, length: int | None = None, percent_encoded: bool = False) -> bytes:
+    """The bytes of `referenced_file(path, reference, what, percent_encoded)`: its first `length`
+    (a declared size; RigImportError when the file holds fewer), else all of it, at most
+    `LIMITS.max_file_bytes` either way."""
+    file = referenced_file(path, reference, what, percent_encoded)
+    limit = LIMITS.max_file_bytes
+    if length is not None and length > limit:
+        raise RigImportError(path, f"{what}: declared as {_count(length)} bytes; at most {limit:,} are read")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        # Non-blocking, and checked again once open: the file may have been swapped since.
+        with os.fdopen(os.open(file, flags), "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                raise RigImportError(path, f"{what}: {short(reference, 60)} is not a regular file")
+            data = f.read(limit + 1 if length is None else length)
+    except OSError as e:
+        raise RigImportError(path, f"{what}: cannot read {short(reference, 60)}: {e.strerror or e}") from None
+    if length is not None and len(data) < length:
+        raise RigImportError(path, f"{what}: {short(reference, 60)} holds {len(data):,} bytes, {length:,} are declared (truncated?)")
+    if len(data) > limit:
+        raise RigImportError(path, f"{what}: {short(reference, 60)} is over {limit:,} bytes; at most that much is read")
+    return data
 
 
 def _count(x: float) -> str:

@@ -7,6 +7,8 @@ What it reads, in USD's own conventions:
 - The skeleton prim's local-to-world (e.g. CesiumMan's "Z_UP" Xform) is folded into the
   root joint, so the world pose is what a USD viewer shows.
 - `metersPerUnit` and `upAxis` are read from the stage; the result is Z-up metres.
+- Every layer the stage composes (sublayers, references, payloads, value clips) must lie in the
+  stage file's folder or below (a .usdz's own layers are inside it): a stage is untrusted input.
 
 Joint scales (and any scale in the skeleton's ancestors) are not representable in a
 `Rig`. They are applied while composing world transforms and then dropped: world joint
@@ -23,7 +25,7 @@ import re
 from collections.abc import Mapping
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
 from physanim_jax.io import atomic_path
 from physanim_jax.rig import quat
@@ -44,6 +46,8 @@ from physanim_jax.rig.skeleton import (
     locals_from_world,
     name_list,
     naming,
+    referenced_file,
+    short,
     topological_order,
     unique_name,
     world_matrices,
@@ -155,6 +159,7 @@ def _load_usd(path: str, scale: float | None, skeleton: str | None) -> tuple[Rig
     basis = quat.Y_UP_TO_Z_UP if up_axis == "Y" else quat.IDENTITY
     rig, motions = change_basis(rig, motions, basis, used_scale)
     check_import(rig, motions)
+    _check_used_layers(stage, path)  # again: value clips open while their samples are read
     return rig, motions
 
 
@@ -163,13 +168,61 @@ def _open_stage(path: str) -> Usd.Stage:
     if not os.path.isfile(path):
         raise RigImportError(path, "file not found")
     try:
+        layers = _composed_layers(path)  # held open, so that the stage reuses them
         stage = Usd.Stage.Open(path)
     except Tf.ErrorException as e:
         # The parser's "FILE:31:9: ..." would name the file twice.
         raise RigImportError(path, f"not a readable USD stage: {tf_reason(e).replace(path + ':', 'line ')}") from None
+    del layers
     if stage is None:
         raise RigImportError(path, "not a readable USD stage")
+    _check_used_layers(stage, path)
     return stage
+
+
+def _inside(path: str, layer_path: str, what: str) -> None:
+    """RigImportError unless the file of `layer_path` (the package of a package-relative
+    "x.usdz[inner.usdc]") is in the folder of the stage file `path` (`referenced_file`)."""
+    if Ar.IsPackageRelativePath(layer_path):
+        layer_path = Ar.SplitPackageRelativePathOuter(layer_path)[0]
+    referenced_file(path, layer_path, what)
+
+
+def _composed_layers(path: str) -> list[Sdf.Layer]:
+    """The stage's root layer and every layer it composes through sublayers, references and
+    payloads (theirs too), each checked to be in the stage file's folder before it is opened,
+    where pxr would open "../../secret.usda" or /dev/zero itself. Layers that do not resolve or
+    open are left to `Usd.Stage.Open`, which reports them as it composes."""
+    resolver = Ar.GetResolver()
+    root = Sdf.Layer.FindOrOpen(path)
+    if root is None:
+        return []
+    layers, todo, seen = [root], [root], {root.identifier}
+    while todo:
+        layer = todo.pop()
+        for asset in layer.GetCompositionAssetDependencies():
+            resolved = str(resolver.Resolve(layer.ComputeAbsolutePath(asset)))
+            if not resolved or resolved in seen:
+                continue
+            seen.add(resolved)
+            _inside(path, resolved, f"layer {short(asset, 60)} of {os.path.basename(layer.realPath) or layer.identifier}")
+            try:
+                found = Sdf.Layer.FindOrOpen(resolved)
+            except Tf.ErrorException:
+                continue
+            if found is not None:
+                layers.append(found)
+                todo.append(found)
+    return layers
+
+
+def _check_used_layers(stage: Usd.Stage, path: str) -> None:
+    """RigImportError naming the first layer the stage uses (value clips included) outside the
+    stage file's folder: composition arcs `_composed_layers` cannot see (an asset path made by
+    an expression, a clip) still do not read what lies outside."""
+    for layer in stage.GetUsedLayers(includeClipLayers=True):
+        if not layer.anonymous and layer.realPath:
+            _inside(path, layer.realPath, f"layer {short(layer.identifier, 60)}")
 
 
 def tf_reason(e: Tf.ErrorException) -> str:

@@ -13,6 +13,19 @@ import types
 import typing
 from typing import Any
 
+from physanim_jax.checks import (
+    COUNT,
+    FRACTION,
+    MAX_BATCH,
+    MAX_NUM_ENVS,
+    MAX_STARTS,
+    NON_NEGATIVE,
+    POSITIVE,
+    SECONDS,
+    Range,
+    check_fields,
+    did_you_mean,
+)
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.train.activations import ACTIVATIONS as ACTIVATION_TABLE
@@ -37,6 +50,18 @@ class RigSource:
     """Left/right joint pairs "LEFT=RIGHT" for rigs whose joint names do not say their side
     (`rig.symmetry.find_symmetry`), quoted on a command line: 'rig.symmetry=["Arm_1=Arm_2"]';
     the pairs found from the names fill in the rest."""
+
+
+PPO_RANGES = {
+    **dict.fromkeys(("num_envs", "unroll_length", "num_minibatches", "num_epochs", "policy_hidden", "value_hidden"), COUNT),
+    # Adam's step size: above 1 every update overshoots, and nan or inf reach the weights at once.
+    "learning_rate": Range(0, 1, open_low=True),
+    **dict.fromkeys(("desired_kl", "clip_epsilon", "max_grad_norm", "observation_clip", "reward_scaling"), POSITIVE),
+    **dict.fromkeys(("gamma", "gae_lambda"), FRACTION),
+    **dict.fromkeys(("entropy_cost", "value_cost"), NON_NEGATIVE),
+    "init_log_std": Range(-20, 5),
+}
+"""The numbers each `PPOConfig` field takes (`checks.check_fields`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,8 +130,17 @@ class PPOConfig:
         return self.num_envs * self.unroll_length
 
     def __post_init__(self):
-        if self.num_envs < 1 or self.unroll_length < 1 or self.num_epochs < 1 or self.num_minibatches < 1:
-            raise ValueError("num_envs, unroll_length, num_epochs and num_minibatches must be >= 1")
+        check_fields(self, "ppo", PPO_RANGES)
+        if self.num_envs > MAX_NUM_ENVS:
+            raise ValueError(
+                f"ppo.num_envs must be at most {MAX_NUM_ENVS:,}, got {self.num_envs:,}: each environment holds a whole physics "
+                "state and its rollout (tens of KB), so more fits no device's memory"
+            )
+        if self.batch_size > MAX_BATCH:
+            raise ValueError(
+                f"ppo.num_envs x ppo.unroll_length must be at most {MAX_BATCH:,} transitions, got {self.batch_size:,}: "
+                "each stores its observation (about 1 KB), so more fits no device's memory"
+            )
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"num_envs x unroll_length ({self.batch_size}) must be divisible by num_minibatches ({self.num_minibatches})"
@@ -119,6 +153,17 @@ class PPOConfig:
 
 ACTIVATIONS = tuple(ACTIVATION_TABLE)
 """The activation names `PPOConfig` accepts: the keys of `train.activations.ACTIVATIONS`."""
+
+
+EXPERIMENT_RANGES = {
+    # keep_checkpoints 0 would have orbax delete every checkpoint, the last one too.
+    **dict.fromkeys(("total_env_steps", "checkpoint_every", "keep_checkpoints", "log_every"), COUNT),
+    "time_budget_minutes": POSITIVE,
+    "eval_starts": Range(0, MAX_STARTS, integer=True),
+    "eval_horizon_seconds": SECONDS,
+    "render_seconds": Range(0, 60, unit="seconds"),
+}
+"""The numbers each `ExperimentConfig` field takes (`checks.check_fields`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -163,6 +208,9 @@ class ExperimentConfig:
     """Call `jax.distributed.initialize()` first, for one run across several hosts (it detects
     SLURM, Open MPI and other cluster launchers); only process 0 logs and plots."""
 
+    def __post_init__(self):
+        check_fields(self, "experiment", EXPERIMENT_RANGES)
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -199,6 +247,22 @@ def from_dict(cls: type, data: dict, where: str = "") -> Any:
     if unknown:
         raise ValueError(f"config {where or cls.__name__}: unknown keys {unknown}; known: {sorted(names)}")
     return cls(**{k: _convert(hints[k], v, f"{where}.{k}" if where else k) for k, v in data.items()})
+
+
+def check_key(key: str) -> None:
+    """Raise ValueError("unknown key ppo.learning_rat; did you mean ppo.learning_rate?") when the
+    dotted `key` names no `TrainConfig` section or field (the closest names by `difflib`)."""
+    cls, parts = TrainConfig, key.split(".")
+    for i, part in enumerate(parts):
+        if not dataclasses.is_dataclass(cls):
+            return  # an item of a list or a plain value: the schema's to judge
+        names = [f.name for f in dataclasses.fields(cls)]
+        if part not in names:
+            where, rest = ".".join(parts[:i]), ".".join(parts[i + 1 :])
+            hint = did_you_mean(part, names, f"{where}." if where else "", f".{rest}" if rest else "")
+            hint = hint or f" ({where or 'the config'} has no such field)"
+            raise ValueError(f"unknown key {key}{hint}")
+        cls = typing.get_type_hints(cls)[part]
 
 
 def _convert(hint: Any, value: Any, where: str) -> Any:

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from physanim_jax.checks import MAX_STARTS, SECONDS, Range, check_fields
 from physanim_jax.env.features import features
 from physanim_jax.env.wrappers import Batched
 from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
@@ -79,6 +80,14 @@ def zero_action(action_size: int) -> Callable:
 # ---------------------------------------------------------------------------------------------
 
 
+EVAL_RANGES = {
+    # Each start is one environment of the evaluation's batch; each second of horizon 30 control steps of it.
+    "starts": Range(1, MAX_STARTS, integer=True),
+    **dict.fromkeys(("horizon_seconds", "push_every_seconds", "push_seconds"), SECONDS),
+}
+"""The numbers each `EvalConfig` field takes (`checks.check_fields`)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """Which episodes a tracking evaluation plays."""
@@ -111,10 +120,7 @@ class EvalConfig:
         if len(set(pushes)) != len(pushes):
             raise ValueError(f"push forces must differ from each other, got {list(pushes)}")
         object.__setattr__(self, "push_newtons", pushes)
-        if self.starts < 1 or not self.horizon_seconds > 0:
-            raise ValueError("evaluation needs starts >= 1 and horizon_seconds > 0")
-        if not (self.push_every_seconds > 0 and self.push_seconds > 0):
-            raise ValueError("evaluation needs push_every_seconds > 0 and push_seconds > 0")
+        check_fields(self, "evaluation", EVAL_RANGES)
 
 
 def parse_pushes(text: str) -> tuple[float, ...]:

@@ -10,6 +10,7 @@ Run folder layout:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -24,7 +25,7 @@ import numpy as np
 
 from physanim_jax.assets import DEFAULT_CHARACTER
 from physanim_jax.character import Character
-from physanim_jax.checkpoints import Checkpointer, CheckpointError
+from physanim_jax.checkpoints import Checkpointer, CheckpointError, RunLock
 from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.io import atomic_write_text
 from physanim_jax.ragdoll.builder import build_ragdoll
@@ -97,14 +98,28 @@ def train(
     on_iteration(env_steps, metrics, state) is called after each iteration (a progress or
     evaluation hook; the state is only valid until the next iteration; an
     exception raised there stops the run, after any checkpoint being written is finished).
+
+    The run folder is locked while it trains (`RunLock`: a second trainer there is a
+    CheckpointError naming the first); a non-finite loss or state stops the run with
+    `TrainingDiverged`, saving nothing of it; a write the disk refuses is an OSError naming a path.
     """
+    if config.experiment.distributed and not jax.distributed.is_initialized():
+        jax.distributed.initialize()
+    run_dir = Path(run_dir)
+    try:
+        with RunLock(run_dir) if jax.process_index() == 0 else contextlib.nullcontext():
+            return _train(config, run_dir, on_iteration)
+    except OSError as e:
+        if e.filename is None:  # a write to an open file (metrics, logs) says no path: name the folder
+            raise OSError(e.errno, e.strerror, str(run_dir)) from None
+        raise
+
+
+def _train(config: TrainConfig, run_dir: Path, on_iteration) -> TrainResult:
     started = time.perf_counter()
     exp, ppo = config.experiment, config.ppo
-    if exp.distributed and not jax.distributed.is_initialized():
-        jax.distributed.initialize()
     # Every process trains its share; one writes the logs (checkpoints are collective: orbax).
     lead = jax.process_index() == 0
-    run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     rig, motions = load_source(config)
     env = make_env(config, rig, motions)
@@ -113,8 +128,6 @@ def train(
     trainer = make_trainer(env, ppo, num_iterations)
     character = Character.of(env, motions).to_dict()
     config_dict = to_dict(config)
-    if lead:
-        atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2) + "\n")
 
     ckpt = Checkpointer(run_dir / "checkpoints", keep=exp.keep_checkpoints)
     key = jax.random.key(exp.seed)
@@ -134,6 +147,8 @@ def train(
             )
         state = trainer.init(key)
         trained_before = 0.0
+    if lead:  # after the resume check: a refused config never replaces the run's own
+        atomic_write_text(run_dir / "config.json", json.dumps(config_dict, indent=2) + "\n")
     start = int(state.iteration)
     budget = math.inf if exp.time_budget_minutes is None else 60.0 * exp.time_budget_minutes
     evaluate = make_checkpoint_evaluation(env, trainer.networks, exp) if lead else None
@@ -151,6 +166,7 @@ def train(
                 t0 = time.perf_counter()
                 state, metrics = trainer.iterate(state)
                 metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+                check_losses(metrics, it + 1, ckpt)
                 seconds = time.perf_counter() - t0
                 metrics["perf/env_steps_per_s"] = batch / seconds
                 metrics["perf/iteration_s"] = seconds
@@ -161,6 +177,8 @@ def train(
                 done = it + 1 == num_iterations or out_of_time
                 checkpoint = (it + 1) % exp.checkpoint_every == 0 or done
                 progress_item = {"train_seconds": trained, "env_steps": steps}
+                if checkpoint:
+                    check_state(state, it + 1, ckpt)  # restoring refuses a non-finite state: never saved
                 if checkpoint and evaluate is not None:
                     progress_item["evaluation"] = evaluate(state)
                     metrics |= flat_metrics(progress_item["evaluation"])
@@ -179,6 +197,11 @@ def train(
                     on_iteration(steps, metrics, state)
                 if out_of_time:
                     break
+            if evaluate is not None and "eval/survival" in metrics:
+                # The zero-action baseline beside the last evaluation, on the same starts: zeroed
+                # weights give the deterministic policy's zero action, so nothing is compiled again.
+                zero = state.replace(params=jax.tree.map(jnp.zeros_like, state.params))
+                metrics |= {k.replace("eval/", "zero_action/", 1): v for k, v in flat_metrics(evaluate(zero)).items()}
     finally:
         ckpt.close()
     if exp.plot and lead:
@@ -186,6 +209,42 @@ def train(
 
         plot_run(run_dir)
     return TrainResult(state, int(state.iteration) * batch, metrics, run_dir)
+
+
+class TrainingDiverged(FloatingPointError):
+    """Training met a non-finite loss or state: one line naming it and the last good checkpoint."""
+
+    def __init__(self, iteration: int, what: str, ckpt: Checkpointer):
+        ckpt.wait()  # a save in flight is the last good checkpoint once it lands
+        last = ckpt.latest_step()
+        kept = "no checkpoint was saved yet" if last is None else f"the last good checkpoint is step {last} in {ckpt.directory}"
+        super().__init__(
+            f"training diverged at iteration {iteration}: {what}; stopped without saving it, {kept} "
+            "(a lower ppo.learning_rate or ppo.max_grad_norm may help)"
+        )
+
+
+def check_losses(metrics: dict[str, float], iteration: int, ckpt: Checkpointer) -> None:
+    """Raise `TrainingDiverged` when a loss of the iteration's (host) metrics is not finite:
+    the parameters it updated are then NaN too. (Episode figures may be NaN: no episode ended.)"""
+    bad = next((k for k, v in metrics.items() if k.startswith("loss/") and not math.isfinite(v)), None)
+    if bad is not None:
+        raise TrainingDiverged(iteration, f"{bad} is {metrics[bad]}", ckpt)
+
+
+@jax.jit
+def _finite_leaves(tree) -> list[jax.Array]:
+    return [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+
+
+def check_state(state: TrainState, iteration: int, ckpt: Checkpointer) -> None:
+    """Raise `TrainingDiverged` naming the first state field holding a NaN or infinity (one
+    reduction per array, on the device; called before each save, as restoring refuses such a state)."""
+    finite = jax.device_get(_finite_leaves(state))
+    if all(finite):
+        return
+    floating = [(path, x) for path, x in jax.tree_util.tree_flatten_with_path(state)[0] if jnp.issubdtype(x.dtype, jnp.floating)]
+    raise TrainingDiverged(iteration, f"the state's {jax.tree_util.keystr(floating[finite.index(False)][0])} is not finite", ckpt)
 
 
 def make_checkpoint_evaluation(env: DReConEnv, networks, exp) -> Callable[[TrainState], dict] | None:

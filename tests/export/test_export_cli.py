@@ -97,7 +97,7 @@ def test_reexport_replaces_both_files(run_dir, steps, tmp_path):
     out = tmp_path / "p.onnx"
     assert export(run_dir, "--out", out, "--step", steps[0]) == 0
     first = initialisers(out)
-    assert export(run_dir, "--out", out) == 0
+    assert export(run_dir, "--out", out, "--force") == 0
     assert json.loads((tmp_path / "p.json").read_text())["checkpoint_step"] == steps[-1]
     assert initialisers(out) != first
 
@@ -307,7 +307,7 @@ def test_failed_sidecar_write_leaves_the_previous_pair(run_dir, steps, tmp_path,
     # The sidecar's text fails after the model's bytes are written (to their temporary file).
     monkeypatch.setattr(policy_mod.json, "dumps", disk_full)
     try:
-        export(run_dir, "--out", out)  # the latest step: other weights
+        export(run_dir, "--out", out, "--force")  # the latest step: other weights
     except OSError:
         pass  # ENOSPC is not among the errors the CLI turns into exit 2; that is not the point here
     capsys.readouterr()

@@ -160,7 +160,7 @@ def test_gltf_result_needs_the_characters_file(tmp_path):
 
 def test_cli_play(trained_run, tmp_path, capsys):
     assert main(["play", str(trained_run), "--duration", "0.5", "--out", str(tmp_path / "r.usda")]) == 0
-    assert "mean tracking error" in capsys.readouterr().out
+    assert "position error" in capsys.readouterr().out
     assert (tmp_path / "r.usda").stat().st_size > 1000
 
 

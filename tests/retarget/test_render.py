@@ -23,7 +23,7 @@ def test_render_writes_labelled_panels_on_a_floor(trained_run, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     image = Image.open(out)
     assert image.size == (320, 120)  # reference and simulated panels side by side
-    assert image.n_frames == 10  # 0.3 s at 30 Hz, plus frame 0
+    assert image.n_frames == 5  # 0.3 s at 30 Hz plus frame 0, every other one kept (GIF_FPS)
     frame = np.asarray(image.convert("RGB")).astype(int)
     sky = frame[20:30, 120:150].reshape(-1, 3).mean(0)
     for left in (0, 160):  # each panel's label: a dark box with coloured text where the sky is light
@@ -47,7 +47,15 @@ def test_gif_and_mp4_hold_the_same_frames(tmp_path):
     frames = np.zeros((12, 33, 47, 3), np.uint8)  # odd sizes: the MP4 pads them even
     frames[:, :, :, 0] = np.arange(12, dtype=np.uint8)[:, None, None] * 20
     gif, mp4 = write_video(frames, 30.0, tmp_path / "a.gif"), write_video(frames, 30.0, tmp_path / "a.mp4")
-    assert Image.open(gif).n_frames == 12
+    with Image.open(gif) as image:  # every other frame of 30 Hz, lasting as long as the clip
+        assert image.n_frames == 6
+        delays = []
+        for i in range(image.n_frames):
+            image.seek(i)
+            delays.append(image.info["duration"])
+        assert sum(delays) == 400 and set(delays) <= {60, 70}
+        image.seek(3)
+        assert abs(int(np.asarray(image.convert("RGB"))[..., 0].mean()) - 120) < 8  # frame 6 of the 12
     reader = imageio_ffmpeg.read_frames(str(mp4))
     meta = next(reader)
     decoded = [np.frombuffer(f, np.uint8).reshape(meta["size"][1], meta["size"][0], 3) for f in reader]
@@ -56,8 +64,17 @@ def test_gif_and_mp4_hold_the_same_frames(tmp_path):
     assert not list(tmp_path.glob(".*partial*"))
 
 
+def test_gif_delays_add_up_to_the_clip():
+    from physanim_jax.retarget.render import gif_timing
+
+    for fps, n in ((30.0, 300), (60.0, 91), (24.0, 50), (10.0, 7), (120.0, 1000)):
+        kept, delays = gif_timing(n, fps)
+        assert kept[0] == 0 and len(kept) == len(delays) and len(kept) <= 15.0 * n / fps + 1
+        assert abs(sum(delays) - 1000.0 * n / fps) <= 5 and all(d % 10 == 0 and d > 0 for d in delays)
+
+
 def test_a_cyclic_clip_renders_several_loops():
-    from physanim_jax.retarget.render import default_duration
+    from physanim_jax.retarget.play import default_duration
     from physanim_jax.rig import load
 
     _, (walk,) = load(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"])

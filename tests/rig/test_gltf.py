@@ -427,7 +427,9 @@ def past_the_view(doc, blob):
 
 
 def no_skin(doc, blob):
-    del doc["skins"]
+    # Without a skin the animated nodes are the skeleton (tests/rig/test_hostile_references.py):
+    # without animations either there is none.
+    del doc["skins"], doc["animations"]
     return doc, blob
 
 

@@ -132,8 +132,10 @@ def test_other_config_refuses_to_resume(uninterrupted, tmp_path):
     run = copy_run(uninterrupted.run_dir, tmp_path / "run")
     config = tiny_config(iterations=6)
     other = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, policy_hidden=(16, 16)))
+    before = (run / "config.json").read_text()
     with pytest.raises(CheckpointError, match=r"ppo\.policy_hidden"):
         train(other, run)
+    assert (run / "config.json").read_text() == before  # the refused config never replaces the run's own
 
 
 def test_incompatible_shapes_are_named(uninterrupted):

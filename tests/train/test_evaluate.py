@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from training_runs import tiny_config
 
 from physanim_jax.cli import main
 from physanim_jax.checkpoints.policy import load_policy
@@ -116,7 +117,7 @@ def test_zero_policy_baseline_and_bad_checkpoint(trained_run, tmp_path, capsys):
     assert main(["evaluate", str(trained_run), "--policy", "zero", "--starts", "2", "--horizon", "0.3", "--out", str(out)]) == 0
     row = next(iter(json.loads(out.read_text())["clips"].values()))
     assert row["push_survival"] is None and row["starts"] == 2
-    assert main(["evaluate", str(tmp_path / "missing"), "--out", str(out)]) == 2
+    assert main(["evaluate", str(tmp_path / "missing"), "--out", str(out), "--force"]) == 2
     assert "does not exist" in capsys.readouterr().err
 
 
@@ -171,3 +172,16 @@ def test_eval_config_is_checked():
     for bad in (math.nan, -5.0, (10.0, 0.0)):
         with pytest.raises(ValueError, match="finite and above 0"):
             EvalConfig(push_newtons=bad)
+
+
+def test_a_run_ends_with_the_zero_action_baseline_beside_its_evaluation(trained_result, env):
+    from physanim_jax.train.app import closing_summary
+
+    m = trained_result.metrics
+    exp = tiny_config(iterations=2, checkpoint_every=1, eval_starts=2).experiment
+    # Zeroed weights are the zero-action policy: the same figures as zero_actor on the same starts.
+    zero = make_tracking_evaluator(env, EvalConfig(starts=exp.eval_starts, horizon_seconds=exp.eval_horizon_seconds))
+    expected = flat_metrics(zero(zero_actor(env.action_size), None, seed=exp.seed))
+    assert {k.replace("eval/", "zero_action/", 1): v for k, v in expected.items()} == {k: m[k] for k in m if k.startswith("zero_action/")}
+    summary = closing_summary(trained_result)
+    assert "zero action: survival" in summary and f"physanim evaluate {trained_result.run_dir} --push 100" in summary

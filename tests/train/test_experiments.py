@@ -9,7 +9,7 @@ import sys
 import pytest
 import yaml
 from conftest import ROOT, subprocess_env
-from training_runs import tiny_overrides
+from training_runs import TINY_PPO, tiny_overrides
 
 from physanim_jax.checkpoints import Checkpointer
 from physanim_jax.cli import main
@@ -64,7 +64,7 @@ def test_two_job_multirun(tmp_path):
     assert proc.stdout.count("trained 256 env steps; run folder") == 2, proc.stdout
     for noise in ("Failed to import", "libtpu", "The simulation is unstable"):
         assert noise not in proc.stdout + proc.stderr, noise
-    runs = sorted(p for p in sweep.iterdir() if p.is_dir() and (p / "config.json").exists())
+    runs = sorted(p for p in sweep.iterdir() if p.is_dir() and not p.is_symlink() and (p / "config.json").exists())
     assert len(runs) == 2, list(sweep.iterdir())
     assert [r.name.split("experiment.seed=")[1].split(",")[0] for r in runs] == ["0", "1"]
     finals = []
@@ -98,8 +98,63 @@ def test_run_folder_names_are_one_level_and_bounded():
     from physanim_jax.train.app import MAX_RUN_NAME, run_name
 
     assert run_name("experiment=smoke,ppo=small") == "experiment=smoke,ppo=small"
-    assert run_name("rig.path=/data/hero.bvh") == "rig.path=_data_hero.bvh"  # not a folder per segment
+    assert run_name("rig.path=/data/hero.bvh") == "rig.path=hero"  # a file stem, not a folder per segment
+    assert run_name("rig.motions=[/a/walk.bvh,C:\\clips\\run.bvh],ppo.policy_hidden=[32,32]") == "rig.motions=[walk,run],ppo.policy_hidden=[32,32]"
+    assert run_name("") == "defaults"
     long = ",".join(f"ppo.key{i}=value{i}" for i in range(40))
     other = long.replace("value39", "value40")
     assert len(run_name(long)) == MAX_RUN_NAME and "/" not in run_name(long)
     assert run_name(long) == run_name(long) and run_name(long) != run_name(other)  # the same run resumes; others never collide
+
+
+def test_runs_whose_stems_meet_get_folders_of_their_own(tmp_path):
+    from physanim_jax.train.app import claim_run_folder, run_name
+
+    first, second = "rig.path=/a/hero.bvh", "rig.path=/b/hero.bvh"
+    name = run_name(first, tmp_path)
+    (tmp_path / name).mkdir()
+    claim_run_folder(tmp_path / name, first)
+    assert run_name(first, tmp_path) == name == "rig.path=hero"  # the same command finds its run again
+    other = run_name(second, tmp_path)
+    assert other.startswith("rig.path=hero-") and other != name
+    assert (tmp_path / "latest").resolve() == (tmp_path / name).resolve()
+
+
+def test_a_failed_start_leaves_no_folder_and_more_steps_continue_the_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+
+    def refused():
+        with pytest.raises(SystemExit) as exit:
+            main(["train", "env.physics=mjxx", "experiment.progress=false"])
+        assert exit.value.code == 2
+
+    refused()
+    assert not (tmp_path / "runs").exists()
+    # A folder the user put things in is never removed, even when the start fails.
+    keep = tmp_path / "runs" / "default" / "env.physics=mjxx"
+    keep.mkdir(parents=True)
+    (keep / "notes.txt").write_text("mine")
+    refused()
+    assert (keep / "notes.txt").read_text() == "mine"
+    # The step budget is not part of the name: raising it continues the same run.
+    first = tiny_overrides(iterations=1)
+    assert main(["train", *first]) == 0
+    run = (tmp_path / "runs" / "default" / "latest").resolve()
+    more = tiny_overrides(iterations=2)
+    assert main(["train", *more]) == 0
+    assert (tmp_path / "runs" / "default" / "latest").resolve() == run
+    assert sorted(p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == [str(TINY_PPO.batch_size), str(2 * TINY_PPO.batch_size)]
+
+def test_train_help_lists_every_key_with_its_documentation(capsys):
+    import dataclasses
+
+    from physanim_jax.train.app import field_docs
+
+    assert main(["train", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "ppo={default,paper,small}" in text and "env.perturbation.velocity_change=" in text
+    for section in dataclasses.fields(TrainConfig):
+        cls = type(getattr(TrainConfig(), section.name))
+        for f in dataclasses.fields(cls):
+            assert f"  {section.name}.{f.name}" in text, f.name
+    assert field_docs(PPOConfig)["learning_rate"].split(".")[0] in text
