@@ -149,7 +149,8 @@ ENV_RANGES = {
     "substeps": Range(1, 1000, integer=True),
     "physics_threads": COUNT_OR_ZERO,
     "episode_steps": COUNT,
-    **dict.fromkeys(("residual_scale", "max_head_distance"), POSITIVE),
+    **dict.fromkeys(("residual_scale", "max_head_distance", "pushed_head_distance"), POSITIVE),
+    "push_slack_seconds": NON_NEGATIVE,
 }
 """The numbers each `EnvConfig` field takes (`checks.check_fields`; the sections check their own)."""
 
@@ -207,6 +208,15 @@ class EnvConfig:
     """End the episode when the simulated head is farther than this (m) from the reference's.
     DReCon's 1 m spends about 30% of the samples falling; 0.3 m cut the position error from
     17-18 to 12-14 cm at equal steps on the DeepMimic walk and learned as fast as 0.5 m."""
+    pushed_head_distance: float = 1.0
+    """The head distance that ends an episode for `push_slack_seconds` after a push (training's
+    or evaluation's): a hit moves the character off its reference's path (evaluation's 100 N
+    for 0.2 s is 0.4 m/s on the 50 kg CMU ragdoll, some 0.3 m within a second), and catching it
+    with a step is what a pushed character should do; 1 m is DReCon's fall threshold. Equal to
+    `max_head_distance`: no slack."""
+    push_slack_seconds: float = 2.0
+    """Seconds after a push ends during which `pushed_head_distance` applies, time to recover
+    and walk back onto the reference; then `max_head_distance` holds again."""
     episode_steps: int = 1000
     """Time limit in control steps (a truncation, not a failure)."""
     observed_bodies: tuple[str, ...] = ()

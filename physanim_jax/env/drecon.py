@@ -41,13 +41,17 @@ class EnvState(State):
     """One environment's state: `base.State`'s fields, whose metrics are `reward/<term>`,
     `termination/<flag>` and `truncation/<flag>`, and physics: the backend's state (an
     `mjx.Data` for "mjx"); reference: the kinematic controller's state; action: the smoothed
-    action y [N_act]; step: control steps since the reset; perturbation: training's pushes and
-    model factors (`perturbations.PerturbationState`; None when `config.perturbation` is off)."""
+    action y [N_act]; step: control steps since the reset; since_push: control steps since an
+    external push last acted, at most the slack's length (`EnvConfig.push_slack_seconds`: the
+    head may stray to `pushed_head_distance` until it is reached); perturbation: training's
+    pushes and model factors (`perturbations.PerturbationState`; None when `config.perturbation`
+    is off)."""
 
     physics: Any
     reference: Any
     action: jax.Array
     step: jax.Array
+    since_push: jax.Array
     perturbation: PerturbationState | None = None
 
 
@@ -93,6 +97,8 @@ class DReConEnv:
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
         self.perturbations = Perturbations(config.perturbation, ragdoll, self.control_dt) if config.perturbation.enabled else None
+        self.slack_steps = int(round(config.push_slack_seconds / self.control_dt))
+        """Control steps after a push during which `config.pushed_head_distance` ends episodes."""
         """Training's pushes and model randomisation (None: off)."""
         self.start_sampler = None
         """The failure-weighted start distribution (`starts.StartSampler`; None: uniform starts)."""
@@ -165,7 +171,8 @@ class DReConEnv:
         zero = jnp.zeros((), jnp.float32)
         # The metrics' names are what the reward and termination functions return, read from
         # their shapes alone (AutoReset resets every step: nothing is computed for them here).
-        shapes = jax.eval_shape(lambda: self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True))[1])
+        unpushed = jnp.asarray(self.slack_steps, jnp.int32)
+        shapes = jax.eval_shape(lambda: self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True), unpushed)[1])
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
         perturbation = None
         if self.perturbations is not None:
@@ -181,6 +188,7 @@ class DReConEnv:
             terminated=zero,
             truncated=zero,
             step=jnp.zeros((), jnp.int32),
+            since_push=unpushed,
             rng=key,
             metrics=metrics,
             perturbation=perturbation,
@@ -191,14 +199,15 @@ class DReConEnv:
         # "episode/" metrics are averaged over finished episodes (`ppo.rollout_metrics`).
         return {"episode/pushes": perturbation.count.astype(jnp.float32)}
 
-    def _score(self, sim: Features, ref: Features, controller: Any, step: jax.Array, finite: jax.Array):
+    def _score(self, sim: Features, ref: Features, controller: Any, step: jax.Array, finite: jax.Array, since_push: jax.Array):
         """(reward, metrics, failed, cut): the reward function's value and the termination
         function's flags, and every term and flag as float32 metrics (`reward/<term>`,
         `termination/<flag>`, `truncation/<flag>`)."""
         cfg = self.config
         reward, terms = self._reward(sim, ref, self.tables.head, cfg.reward_config)
+        max_head = jnp.where(since_push < self.slack_steps, cfg.pushed_head_distance, cfg.max_head_distance)
         terminated, truncated = self._terminate(
-            head_distance(sim, ref, self.tables.head), finite, self.controller.done(controller), step, cfg.max_head_distance, cfg.episode_steps
+            head_distance(sim, ref, self.tables.head), finite, self.controller.done(controller), step, max_head, cfg.episode_steps
         )
         metrics = {f"reward/{k}": jnp.asarray(v, jnp.float32) for k, v in terms.items()}
         metrics |= {f"termination/{k}": v.astype(jnp.float32) for k, v in terminated.items()}
@@ -231,6 +240,8 @@ class DReConEnv:
         else:
             xfrc = None
         physics, kin = self.physics.step(state.physics, ctrl, xfrc, scales)
+        pushed = jnp.bool_(False) if xfrc is None else jnp.any(xfrc != 0.0)
+        since_push = jnp.where(pushed, 0, jnp.minimum(state.since_push + 1, self.slack_steps))
         # Diverged in this step (the engine's own criterion, which a bad state handed in trips
         # too): the new state is garbage, whatever it looks like.
         finite = ~self.physics.diverged(physics)
@@ -238,7 +249,7 @@ class DReConEnv:
         sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
         ref = self.reference_features(controller, (ref_qpos, ref_qvel))
         step = state.step + 1
-        reward, metrics, failed, cut = self._score(sim, ref, controller, step, finite)
+        reward, metrics, failed, cut = self._score(sim, ref, controller, step, finite, since_push)
         if perturbation is not None:
             metrics = metrics | self._perturbation_metrics(perturbation)
         return EnvState(
@@ -250,6 +261,7 @@ class DReConEnv:
             terminated=failed.astype(jnp.float32),
             truncated=(cut & ~failed).astype(jnp.float32),
             step=step,
+            since_push=since_push,
             rng=state.rng,
             metrics=metrics,
             perturbation=perturbation,

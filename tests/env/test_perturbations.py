@@ -141,3 +141,22 @@ def test_both_backends_push_any_body_and_scale_masses_alike(cmu_env):
     # The nominal call after scaled ones still simulates the nominal model (its own Batch).
     again = roll(c, None, None)
     np.testing.assert_array_equal(np.asarray(again.qpos), np.asarray(nominal.qpos))
+
+
+def test_after_a_push_the_head_may_stray_to_the_pushed_distance(envs):
+    """A character knocked 0.5 m off its reference's path ends its episode, unless a push acted
+    within the last `push_slack_seconds` (then only past `pushed_head_distance`, 1 m)."""
+    env = envs["off"]
+    state = env.reset_from(PlaybackState(jnp.int32(0), jnp.int32(60), jnp.zeros(3, jnp.float32)), jax.random.key(0))
+    qpos, qvel = env.controller.pose(state.reference)
+    knocked = state.replace(physics=env.physics.init(qpos.at[0].add(0.5), qvel))
+    no_push = jnp.zeros(3, jnp.float32)
+    step = jax.jit(env.step)
+    assert int(knocked.since_push) == env.slack_steps == 60  # 2 s at 30 Hz: a fresh episode is not pushed
+    assert float(step(knocked, jnp.zeros(env.action_size), no_push).terminated) == 1.0
+    just_pushed = step(knocked.replace(since_push=jnp.int32(0)), jnp.zeros(env.action_size), no_push)
+    assert float(just_pushed.terminated) == 0.0 and int(just_pushed.since_push) == 1
+    pushing = step(knocked, jnp.zeros(env.action_size), jnp.array([50.0, 0.0, 0.0]))
+    assert float(pushing.terminated) == 0.0 and int(pushing.since_push) == 0
+    last = step(knocked.replace(since_push=jnp.int32(env.slack_steps - 1)), jnp.zeros(env.action_size), no_push)
+    assert float(last.terminated) == 1.0  # the slack is over
