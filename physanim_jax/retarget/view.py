@@ -9,7 +9,6 @@ the frames are inlined as JSON, so the file opens anywhere with no network and n
 from __future__ import annotations
 
 import html
-import json
 import os
 import re
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from physanim_jax.assets import ASSETS
+from physanim_jax.io import strict_json
 
 if TYPE_CHECKING:
     from physanim_jax.retarget.play import PlayResult
@@ -36,8 +36,9 @@ def _script_json(data: dict) -> str:
     """`data` as JSON safe inside a <script> element: every "<", ">" and "&" as a \\u escape (they
     only occur in strings, where the escape is the same character). Escaping "</" alone is not
     enough: a title holding "<!--<script" makes the HTML parser take the element's own
-    "</script>" as the inner one's and run the page's code on as data, leaving it blank."""
-    text = json.dumps(data, separators=(",", ":"))
+    "</script>" as the inner one's and run the page's code on as data, leaving it blank. A
+    NaN or infinity becomes null, which the browser's JSON parser reads (it refuses NaN)."""
+    text = strict_json(data, separators=(",", ":"))  # NaN (a diverged frame) is no JSON: null
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 

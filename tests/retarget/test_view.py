@@ -77,3 +77,12 @@ def test_the_page_draws_offline_in_chromium(page, tmp_path):
     assert (np.abs(pixels - background).sum(-1) > 60).mean() > 0.2  # floor and characters drew
     orange = (pixels[..., 0] > 180) & (pixels[..., 0] - pixels[..., 2] > 90)
     assert orange.sum() > 200  # the simulated character
+
+
+def test_undefined_figures_reach_the_page_as_null():
+    import json
+
+    from physanim_jax.retarget.view import _script_json
+
+    text = _script_json({"error": [0.01, float("nan"), float("inf")]})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} is not JSON")) == {"error": [0.01, None, None]}
