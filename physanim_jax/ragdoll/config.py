@@ -25,7 +25,9 @@ DEFAULT_PRUNE = (
 
 
 RAGDOLL_RANGES = {
-    **dict.fromkeys(("dof_threshold_deg", "limit_margin_deg"), Range(0, 180, unit="degrees")),
+    # A clip's range on an axis spans up to a full turn, so a threshold up to 360 degrees is meaningful (all DoF off).
+    "dof_threshold_deg": Range(0, 360, unit="degrees"),
+    "limit_margin_deg": Range(0, 180, unit="degrees"),
     **dict.fromkeys(
         (
             "radius_fraction", "radius", "head_radius_fraction", "torso_radius_fraction", "hip_span_factor",

@@ -69,6 +69,6 @@ def test_train_from_an_installed_wheel(tmp_path):
     proc = subprocess.run(cmd, env=env, cwd=empty, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "trained 128 env steps; run folder" in proc.stdout, proc.stdout
-    runs = [p.parent for p in (empty / "runs" / "smoke").glob("*/config.json")]
+    runs = [p.parent for p in (empty / "runs" / "smoke").glob("*/config.json") if not p.parent.is_symlink()]  # not `latest`
     assert len(runs) == 1, sorted(p.relative_to(empty) for p in empty.rglob("*"))
     assert (runs[0] / "checkpoints").is_dir()
