@@ -21,9 +21,7 @@ def _ragdoll_config(
     from omegaconf.errors import OmegaConfBaseException
 
     from physanim_jax.train.app import schema
-    from physanim_jax.train.config import TrainConfig, from_dict
-
-    from physanim_jax.train.config import check_key
+    from physanim_jax.train.config import TrainConfig, check_key, from_dict
 
     for item in overrides:
         section, dot, _ = item.partition("=")[0].partition(".")
@@ -151,9 +149,8 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.render import check_video, render_frames, write_video
-
     from physanim_jax.io import refuse_existing
+    from physanim_jax.retarget.render import check_video, render_frames, write_video
 
     check_video(args.out)
     refuse_existing([args.out], args.force)
@@ -164,9 +161,8 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _view(args: argparse.Namespace) -> int:
-    from physanim_jax.retarget.view import check_html, write_view
-
     from physanim_jax.io import refuse_existing
+    from physanim_jax.retarget.view import check_html, write_view
 
     check_html(args.out)
     refuse_existing([args.out], args.force)

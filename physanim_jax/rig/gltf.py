@@ -228,7 +228,9 @@ def _images(raw: dict, path: str, read: bool) -> dict[int, bytes]:
     for i, image in enumerate(raw.get("images", [])):
         uri = image.get("uri")
         file = _file_uri(uri) if isinstance(uri, str) else None
-        if file is not None and referenced_file(path, file, f"image {i}", percent_encoded=True).is_file() and read:
+        if file is None:
+            continue
+        if referenced_file(path, file, f"image {i}", percent_encoded=True).is_file() and read:
             out[i] = read_referenced(path, file, f"image {i}", percent_encoded=True)
     return out
 
@@ -693,8 +695,9 @@ def load_gltf(path: str | os.PathLike, scale: float | None = None) -> tuple[Rig,
     Skeleton: the joint tree of the skin with the most joints (the first of equals); skin joints
     in other trees are dropped (`source_info["dropped_joints"]`). Joints are in skin order, parents
     first. A file without a skin gives the hierarchy of its animated nodes instead
-    (`_animated_skeleton`), in node order; it needs an animation. When the file has animations, a leaf joint that none animates (an "_end" bone) becomes
-    the End Site of its parent, so a ragdoll sizes the parent's collider with it.
+    (`_animated_skeleton`), in node order; it needs an animation. When the file has animations,
+    a leaf joint that none animates (an "_end" bone) becomes the End Site of its parent, so a
+    ragdoll sizes the parent's collider with it.
 
     Frames: glTF has key times, not a frame rate. Each clip is sampled uniformly from its first
     key to its last (over all channels; the last frame is the last key when the span is a whole

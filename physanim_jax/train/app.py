@@ -29,11 +29,10 @@ def _task(cfg) -> float:
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
-    from physanim_jax.train.config import TrainConfig, from_dict
-    from physanim_jax.train.loop import TrainingDiverged, train
-
     from physanim_jax.checkpoints import CheckpointError, quiet_teardown
     from physanim_jax.rig import RigImportError
+    from physanim_jax.train.config import TrainConfig, from_dict
+    from physanim_jax.train.loop import TrainingDiverged, train
 
     hydra_config = HydraConfig.get()
     run_dir = Path(hydra_config.runtime.output_dir)
