@@ -35,7 +35,7 @@ def test_a_fresh_clone_tests_itself(tmp_path):
     )
     assert Path(where.stdout.strip()).is_relative_to(clone), where.stdout + where.stderr
     proc = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *PART],
+        [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", *PART],
         env=env, cwd=clone, capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]

@@ -1,6 +1,9 @@
 """One DReCon env per character for the whole session (host setup once; jit caches reused).
 
-The issue-3 tests run on MJX explicitly; the C backend has its own tests (test_backends.py)."""
+An MJX program compiles for 30-180 s on 2 cores with a cold cache, the C engine's in seconds:
+the tests of what the env computes run on the C engine (`cmu_c_env`, `deepmimic_env`); MJX
+(`cmu_env`) is kept for what is MJX's own (its batched step, divergence and NaN handling:
+test_batched.py) and for comparing the two engines (test_backends.py, test_perturbations.py)."""
 
 import jax
 import pytest
@@ -27,8 +30,13 @@ def cmu_env(cmu_character):
 
 
 @pytest.fixture(scope="session")
+def cmu_c_env(cmu_character):
+    return DReConEnv(*cmu_character, EnvConfig(physics="mujoco"))
+
+
+@pytest.fixture(scope="session")
 def deepmimic_env():
-    return DReConEnv(*_character(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"]), EnvConfig(physics="mjx"))
+    return DReConEnv(*_character(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"]), EnvConfig(physics="mujoco"))
 
 
 def make_rollout(env):
@@ -46,11 +54,6 @@ def make_rollout(env):
         return jax.lax.scan(body, states, actions)[1]
 
     return rollout
-
-
-@pytest.fixture(scope="session")
-def cmu_rollout(cmu_env):
-    return make_rollout(cmu_env)
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""DReCon reward, observations and early termination on real ragdolls (MJX kinematics vs the reference table)."""
+"""DReCon reward, observations and early termination on real ragdolls (the C engine's kinematics vs the reference table)."""
 
 import dataclasses
 
@@ -14,13 +14,20 @@ from physanim_jax.kinematic.clips import playback_pose, playback_reset
 
 
 @pytest.fixture(scope="module")
-def scorer(cmu_env):
+def sim_features(cmu_c_env):
+    """(qpos, qvel) -> the simulated ragdoll's features at that pose, compiled once."""
+    env = cmu_c_env
+    return jax.jit(lambda qpos, qvel: features(env.tables, env.physics.kinematics(env.physics.init(qpos, qvel))))
+
+
+@pytest.fixture(scope="module")
+def scorer(cmu_c_env, sim_features):
     """(qpos, qvel, controller state) -> (reward, terms, head distance, obs) with the sim at that pose."""
-    env = cmu_env
+    env = cmu_c_env
 
     @jax.jit
     def score(qpos, qvel, controller):
-        sim = features(env.tables, env.physics.kinematics(env.physics.init(qpos, qvel)))
+        sim = sim_features(qpos, qvel)
         ref = reference_features(env.reference, controller)
         reward, terms = drecon_reward(sim, ref, env.tables.head, env.config.reward_config)
         return reward, terms, head_distance(sim, ref, env.tables.head), env._observe_state(sim, ref, controller, jnp.zeros(env.action_size))
@@ -29,13 +36,13 @@ def scorer(cmu_env):
 
 
 @pytest.fixture(scope="module")
-def reference_pose(cmu_env):
-    controller = playback_reset(cmu_env.library, jax.random.key(7))
-    qpos, qvel = playback_pose(cmu_env.library, controller)
+def reference_pose(cmu_c_env):
+    controller = playback_reset(cmu_c_env.library, jax.random.key(7))
+    qpos, qvel = playback_pose(cmu_c_env.library, controller)
     return controller, qpos, qvel
 
 
-def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose, cmu_env):
+def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose, cmu_c_env):
     controller, qpos, qvel = reference_pose
     reward, terms, dist, obs = scorer(qpos, qvel, controller)
     assert float(reward) == pytest.approx(5.0, abs=1e-4)  # four DReCon terms and the drift term
@@ -43,7 +50,7 @@ def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose, cmu_env
         assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
     assert float(dist) < 1e-5
     n_dof = 42
-    rows = {r["name"]: r for r in cmu_env.observation_layout}
+    rows = {r["name"]: r for r in cmu_c_env.observation_layout}
 
     def part(row):
         return np.asarray(obs[row["start"] : row["start"] + row["size"]])
@@ -56,19 +63,19 @@ def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose, cmu_env
     np.testing.assert_allclose(part(rows["com_velocity_difference"]), 0.0, atol=1e-4)
     assert obs.shape == (4 * n_dof + 27 + 12 * 6,)  # drecon_pose: DReCon's, then the simulated pose
     # Reference minus simulated hinge angles and COM, then the heading difference as (sin, cos).
-    assert [r["name"] for r in cmu_env.observation_layout[-3:]] == ["hinge_angle_difference", "reference_com_offset", "heading_difference"]
+    assert [r["name"] for r in cmu_c_env.observation_layout[-3:]] == ["hinge_angle_difference", "reference_com_offset", "heading_difference"]
     np.testing.assert_allclose(part(rows["hinge_angle_difference"]), 0.0, atol=1e-5)
     np.testing.assert_allclose(part(rows["reference_com_offset"]), 0.0, atol=1e-5)
     np.testing.assert_allclose(part(rows["heading_difference"]), [0.0, 1.0], atol=1e-5)
 
 
-def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, reference_pose, cmu_env):
+def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, reference_pose, cmu_c_env):
     controller, qpos, qvel = reference_pose
     rng = np.random.default_rng(0)
-    direction = jnp.asarray(rng.choice([-1.0, 1.0], size=cmu_env.action_size), jnp.float32)
+    direction = jnp.asarray(rng.choice([-1.0, 1.0], size=cmu_c_env.action_size), jnp.float32)
     pos, local = [], []
     for eps in (0.0, 0.05, 0.1, 0.2, 0.4):
-        q = qpos.at[cmu_env.qpos_adr].add(eps * direction)
+        q = qpos.at[cmu_c_env.qpos_adr].add(eps * direction)
         _, terms, _, _ = scorer(q, qvel, controller)
         pos.append(float(terms["pos"]))
         local.append(float(terms["local"]))
@@ -77,12 +84,12 @@ def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, referenc
     assert local[-1] < 0.5 * local[0]
 
 
-def test_drift_lowers_only_the_world_term(reference_pose, cmu_env):
+def test_drift_lowers_only_the_world_term(reference_pose, cmu_c_env, sim_features):
     """Moving the whole ragdoll sideways leaves the character-frame terms at 1 and lowers r_drift
     as exp(-drift_scale d^2); the paper's reward (drift_weight 0) does not see it."""
     controller, qpos, qvel = reference_pose
-    env = cmu_env
-    sim = features(env.tables, env.physics.kinematics(env.physics.init(qpos.at[1].add(0.1), qvel)))
+    env = cmu_c_env
+    sim = sim_features(qpos.at[1].add(0.1), qvel)
     ref = reference_features(env.reference, controller)
     ours, terms = drecon_reward(sim, ref, env.tables.head, RewardConfig())
     paper, _ = drecon_reward(sim, ref, env.tables.head, dataclasses.replace(RewardConfig(), drift_weight=0.0))
@@ -95,7 +102,7 @@ def test_drift_lowers_only_the_world_term(reference_pose, cmu_env):
     assert float(ours) == pytest.approx(fall * (4.0 + float(terms["drift"])), abs=1e-3)
 
 
-def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, reference_pose, cmu_env):
+def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, reference_pose, cmu_c_env):
     controller, qpos, qvel = reference_pose
     _, terms_near, dist_near, _ = scorer(qpos.at[0].add(0.5), qvel, controller)
     reward, terms, dist, _ = scorer(qpos.at[0].add(1.2), qvel, controller)
@@ -103,19 +110,19 @@ def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, ref
     assert float(dist) == pytest.approx(1.2, abs=1e-4)
     assert float(terms["fall_factor"]) == 0.0 and float(reward) == 0.0
     # Through a real env step: the teleported ragdoll ends its episode with the head-distance flag.
-    state = cmu_env.reset(jax.random.key(3))
-    physics = state.physics.replace(qpos=state.physics.qpos.at[0].add(1.5))
-    out = jax.jit(cmu_env.step)(state.replace(physics=physics), jnp.zeros(cmu_env.action_size))
+    state = cmu_c_env.reset(jax.random.key(3))
+    physics = state.physics._replace(qpos=state.physics.qpos.at[0].add(1.5))
+    out = jax.jit(cmu_c_env.step)(state.replace(physics=physics), jnp.zeros(cmu_c_env.action_size))
     assert float(out.done) == 1.0 and float(out.truncated) == 0.0
     assert float(out.metrics["termination/head_distance"]) == 1.0
 
 
-def test_target_rig_pose_is_reachable_from_the_state(cmu_env):
+def test_target_rig_pose_is_reachable_from_the_state(cmu_c_env):
     """The fourth skeleton: the simulated qpos mapped back onto the original rig."""
     from physanim_jax.ragdoll.mapping import pose_to_qpos
 
-    state = cmu_env.reset(jax.random.key(9))
-    translations, rotations = cmu_env.target_pose(state)
-    assert rotations.shape == (cmu_env.ragdoll.rig.num_joints, 4)
+    state = cmu_c_env.reset(jax.random.key(9))
+    translations, rotations = cmu_c_env.target_pose(state)
+    assert rotations.shape == (cmu_c_env.ragdoll.rig.num_joints, 4)
     qpos = np.asarray(state.physics.qpos, np.float64)
-    np.testing.assert_allclose(pose_to_qpos(cmu_env.ragdoll, translations[0], rotations), qpos, atol=1e-5)
+    np.testing.assert_allclose(pose_to_qpos(cmu_c_env.ragdoll, translations[0], rotations), qpos, atol=1e-5)
