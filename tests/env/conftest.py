@@ -39,21 +39,29 @@ def deepmimic_env():
     return DReConEnv(*_character(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"]), EnvConfig(physics="mujoco"))
 
 
-def make_rollout(env):
-    """A jitted rollout of a batched, auto-resetting env: (key, actions [T, B, A]) -> states [T, B, ...]."""
+def make_rollout_from(env):
+    """A jitted rollout of a batched, auto-resetting env from given states: (states [B, ...],
+    actions [T, B, A]) -> states [T, B, ...] after each step."""
     batched = Batched(AutoReset(env))
 
     @jax.jit
-    def rollout(key, actions):
-        states = batched.reset(key, actions.shape[1])
-
-        def body(s, a):
-            s = batched.step(s, a)
-            return s, s
-
-        return jax.lax.scan(body, states, actions)[1]
+    def rollout(states, actions):
+        return jax.lax.scan(lambda s, a: (batched.step(s, a),) * 2, states, actions)[1]
 
     return rollout
+
+
+def make_rollout(env):
+    """A jitted rollout of a batched, auto-resetting env: (key, actions [T, B, A]) -> states [T, B, ...]."""
+    batched = Batched(AutoReset(env))
+    run = make_rollout_from(env)
+    return jax.jit(lambda key, actions: run(batched.reset(key, actions.shape[1]), actions))
+
+
+@pytest.fixture(scope="session")
+def rollout_from():
+    """`make_rollout_from`, for the tests that start a rollout from states they changed."""
+    return make_rollout_from
 
 
 @pytest.fixture(scope="session")
