@@ -35,7 +35,11 @@ def flip_a_byte(step_dir: Path) -> str:
     data = bytearray(path.read_bytes())
     data[len(data) // 2] ^= 0x10
     path.write_bytes(bytes(data))
-    return "checksum"
+    # Where the byte lands depends on how orbax laid the arrays out in its data files (write
+    # order varies with timing): in raw array bytes the state's checksum catches it ("its checksum
+    # does not match ... (damaged file)"), in a compressed chunk the decoder does ("truncated or
+    # damaged files"); both say damaged.
+    return "damaged"
 
 
 def truncate(step_dir: Path) -> str:
