@@ -8,9 +8,12 @@ same character, batch and physics backend, all measured in one run.
 Default character: the DeepMimic humanoid and its locomotion set (walk, run, walker_walk_forward,
 walker_turn_left0, walker_turn_right0), bundled with the package. "Search" is one brute-force query per
 env over the whole database (what a due search costs); "controller" is `KinematicController.step`
-under its random input (motion matching searches on schedule, but under vmap every step pays for
-the search: a `cond` becomes a select); "env" is `Batched(AutoReset(DReConEnv)).step`, whose
-reference features come from a table for playback and from the pose's kinematics otherwise.
+under its random input; "env" is `Batched(AutoReset(DReConEnv)).step`, whose reference features
+come from a table for playback and from the pose's kinematics otherwise. Each is measured twice:
+as the package runs it (a search only for the rows due one, a reset only for the rows that
+ended: `batching.where_due`) and with every row doing both every step, as a plain `vmap` would
+(a `cond` under vmap becomes a select), which is how the package ran before. The env steps take
+zero actions, so episodes end sooner than in training (resets are more frequent).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from env_throughput import timed
 from physanim_jax.assets import DEEPMIMIC_HUMANOID, LOCOMOTION_CLIPS, deepmimic_motion
 from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
 from physanim_jax.kinematic import CONTROLLERS
+from physanim_jax.kinematic.config import MatchingConfig
 from physanim_jax.kinematic.motion_matching import build_database, matching_reset, query, search
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
@@ -60,29 +64,35 @@ def main() -> None:
     rows = db.features.shape[0] * db.features.shape[1]
     print(f"motion-matching search: {n / t:,.0f} queries/s ({rows} database rows x {db.features.shape[2]} features, {1e3 * t:.2f} ms per {n}-env search)")
 
-    print(f"{'controller':>16s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile env s':>14s}")
-    base = None
-    for kind, env in envs.items():
-        controller = env.controller
-        refs = jax.vmap(controller.reset)(jax.random.split(jax.random.key(1), n))
+    print("gathered: only the rows that ended reset and only the due rows search (`batching.where_due`, the default);")
+    print("every row: every row resets and searches every step, then a select (`reset_share` and `batch_search_share` 1)")
+    print(f"{'controller':>16s} {'variant':>10s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile env s':>14s}")
+    base = {}
+    for kind in CONTROLLERS:
+        for variant, share in (("gathered", None), ("every row", 1.0)):
+            env = envs[kind] if share is None else DReConEnv(
+                ragdoll, motions, EnvConfig(physics=args.physics, kinematic=kind, matching=MatchingConfig(batch_search_share=share))
+            )
+            controller = env.controller
+            refs = jax.vmap(controller.reset)(jax.random.split(jax.random.key(1), n))
 
-        @jax.jit
-        def kinematic(refs, controller=controller):
-            return jax.lax.scan(lambda r, _: (jax.vmap(controller.step)(r), None), refs, None, length=steps)[0]
+            @jax.jit
+            def kinematic(refs, controller=controller):
+                return jax.lax.scan(lambda r, _: (jax.vmap(controller.step)(r), None), refs, None, length=steps)[0]
 
-        _, t_kin = timed(kinematic, refs)
-        batched = Batched(AutoReset(env))
-        env_states = batched.reset(jax.random.key(0), n)
-        actions = jnp.zeros((steps, n, env.action_size), jnp.float32)
+            _, t_kin = timed(kinematic, refs)
+            batched = Batched(AutoReset(env) if share is None else AutoReset(env, reset_share=share))
+            env_states = batched.reset(jax.random.key(0), n)
+            actions = jnp.zeros((steps, n, env.action_size), jnp.float32)
 
-        @jax.jit
-        def full(states, actions, batched=batched):
-            return jax.lax.scan(lambda s, a: (batched.step(s, a), None), states, actions)[0].obs
+            @jax.jit
+            def full(states, actions, batched=batched):
+                return jax.lax.scan(lambda s, a: (batched.step(s, a), None), states, actions)[0].obs
 
-        compile_full, t_full = timed(full, env_states, actions)
-        rate = n * steps / t_full
-        base = rate if base is None else base
-        print(f"{kind:>16s} {n * steps / t_kin:19,.0f} {rate:12,.0f} {rate / base:15.2f} {compile_full:14.1f}", flush=True)
+            compile_full, t_full = timed(full, env_states, actions)
+            rate = n * steps / t_full
+            base.setdefault(variant, rate)
+            print(f"{kind:>16s} {variant:>10s} {n * steps / t_kin:19,.0f} {rate:12,.0f} {rate / base[variant]:15.2f} {compile_full:14.1f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -98,9 +98,9 @@ def _export(args: argparse.Namespace) -> int:
     from physanim_jax.export.policy import export_policy
     from physanim_jax.io import refuse_existing
 
-    refuse_existing([args.out, Path(args.out).with_suffix(".json")], args.force)
-    model, sidecar = export_policy(args.checkpoint, args.out, flavour=args.flavour, step=args.step)
-    print(f"Wrote {model} and {sidecar}")
+    refuse_existing([args.out, Path(args.out).with_suffix(".json"), *([args.vectors] if args.vectors else [])], args.force)
+    model, sidecar = export_policy(args.checkpoint, args.out, flavour=args.flavour, step=args.step, vectors=args.vectors, vector_steps=args.vector_steps)
+    print(f"Wrote {model} and {sidecar}" + (f", test vectors {args.vectors}" if args.vectors else ""))
     return 0
 
 
@@ -351,6 +351,10 @@ def make_parser() -> argparse.ArgumentParser:
         help="mlagents: ML-Agents' inputs/outputs; plain: one input, one output",
     )
     ex.add_argument("--step", type=int, help="checkpoint step (default: the latest)")
+    ex.add_argument(
+        "--vectors", metavar="JSON", help="also write test vectors here: the first control steps as the trainer computes them, for a port to check itself"
+    )
+    ex.add_argument("--vector-steps", type=int, default=60, help="control steps in the test vectors (default 60: 2 s at 30 Hz)")
     _force_arg(ex)
     ex.set_defaults(func=_export)
     pa = sub.add_parser("play", help="run a trained policy and write the simulated animation on the original rig (USD, BVH or glTF)")

@@ -1,10 +1,17 @@
-"""Suite-wide setup: JAX's persistent compilation cache, so MJX compiles once per machine."""
+"""Suite-wide setup: XLA:CPU compiling fast, JAX's persistent compilation cache, so MJX compiles once per machine."""
 
 import os
 from pathlib import Path
 
-import jax
-import pytest
+# The suite compiles far more than it runs (tiny batches, a few steps each), and the C engine's
+# programs are compiled afresh by every process: JAX writes no persistent-cache entry for a
+# program with a host callback (`jax.pure_callback`). LLVM's optimisation level 0 roughly halves
+# XLA:CPU's compile time (a tiny PPO iteration: 19.5 s -> 10.5 s) for slightly slower programs.
+# Set before JAX starts its backend; child processes (the CLI tests) inherit it.
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX's backend starts)
 

@@ -90,8 +90,8 @@ class Runtime:
         the trainer does (physics.trainer_state_precision), to follow its trajectories longest."""
         path = Path(sidecar)
         self.side = side = json.loads(path.read_text(encoding="utf-8"))
-        if side.get("format") != "physanim-jax policy" or side.get("version") != 4:
-            raise ValueError(f"{path}: not a version 4 physanim-jax sidecar")
+        if side.get("format") != "physanim-jax policy" or side.get("version") != 5:
+            raise ValueError(f"{path}: not a version 5 physanim-jax sidecar")
         controller = side["reference"]["controller"]["name"]
         if controller != "playback":  # reference.controller: this runtime plays the clips only
             raise ValueError(f"{path}: the policy was trained on the {controller} controller; this runtime plays clips (playback) only")
@@ -119,11 +119,11 @@ class Runtime:
         mujoco.mju_quat2Mat(self.root_rest, m.qpos0[3:7])
         self.root_rest = self.root_rest.reshape(3, 3)
 
-        # action.layout: each action's joint, limits and gains.
+        # action.layout: each action's qpos / qvel index, limits and gains. The indices, not the
+        # layout's order: MuJoCo numbers joints depth first, which need not be the action order.
         act = side["action"]
-        joints = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, a["joint"]) for a in act["layout"]]
-        self.qpos_adr = np.array([m.jnt_qposadr[j] for j in joints])
-        self.dof_adr = np.array([m.jnt_dofadr[j] for j in joints])
+        self.qpos_adr = np.array([a["qpos_index"] for a in act["layout"]])
+        self.dof_adr = np.array([a["qvel_index"] for a in act["layout"]])
         f32 = np.float32
         self.lower = np.array([a["lower"] for a in act["layout"]], f32)
         self.upper = np.array([a["upper"] for a in act["layout"]], f32)
@@ -245,8 +245,10 @@ class Runtime:
         self._kinematics(data)
         return Character(self, data), qpos, qvel
 
-    def run(self, clip: int = 0, start_frame: int = 0, steps: int = 120) -> np.ndarray:
-        """The simulated qpos [steps + 1, nq] per control step, from the clip's start frame."""
+    def steps(self, clip: int = 0, start_frame: int = 0, steps: int = 120):
+        """Each control step from the clip's start frame, in step_order, as a dict of what it
+        computed (the test vectors' fields; qpos/qvel "after" the physics), after a first dict
+        {"qpos": ..., "qvel": ...} of the start."""
         m = self.model
         sim_data, ref_data = mujoco.MjData(m), mujoco.MjData(m)
         frame, offset = start_frame, np.zeros(3)
@@ -257,13 +259,15 @@ class Runtime:
         y = self.initial_action(qpos[self.qpos_adr])
         flags = np.zeros(2)  # observation.quantities.controller_flags
         obs = self.observe(ref, ref, qvel[0:2], flags, y)  # the first observation: ref for both
-        out = [sim_data.qpos.copy()]
+        yield {"qpos": sim_data.qpos.copy(), "qvel": sim_data.qvel.copy(), "initial_action": y}
         for _ in range(steps):
             a = self.act(obs)  # act
             frame, offset = self.advance(clip, frame, offset)  # advance the reference
             ref, ref_qpos, ref_qvel = self._reference(ref_data, clip, frame, offset)
+            observed = obs
             y = (self.beta * np.clip(a, -1.0, 1.0) + (1 - self.beta) * y).astype(np.float32)  # smooth
-            ctrl = self.targets(y, ref_qpos[self.qpos_adr])  # targets
+            targets = self.targets(y, ref_qpos[self.qpos_adr])  # targets
+            ctrl = targets
             if self.velocity_feedforward:  # action.servo with qdot_reference
                 ctrl = ctrl + self.feedforward * ref_qvel[self.dof_adr].astype(np.float32)
             sim_data.ctrl[:] = ctrl
@@ -275,8 +279,47 @@ class Runtime:
                 for field in (sim_data.qpos, sim_data.qvel, sim_data.act, sim_data.qacc_warmstart):
                     field[:] = field.astype(np.float32)
             obs = self.observe(sim, ref, ref_qvel[0:2], flags, y)  # observe
-            out.append(sim_data.qpos.copy())
-        return np.stack(out)
+            yield {
+                "observation": observed, "action": a, "smoothed_action": y, "targets": targets, "ctrl": ctrl,
+                "reference_qpos": ref_qpos, "reference_qvel": ref_qvel,
+                "qpos_after": sim_data.qpos.copy(), "qvel_after": sim_data.qvel.copy(),
+            }  # fmt: skip
+
+    def run(self, clip: int = 0, start_frame: int = 0, steps: int = 120) -> np.ndarray:
+        """The simulated qpos [steps + 1, nq] per control step, from the clip's start frame."""
+        trace = self.steps(clip, start_frame, steps)
+        first = next(trace)
+        return np.stack([first["qpos"], *(step["qpos_after"] for step in trace)])
+
+    def check(self, vectors: str | Path) -> list[str]:
+        """Compare this runtime with test vectors (`physanim export --vectors`), step by step:
+        the first quantity over its tolerance per step, as lines (empty: the port agrees)."""
+        v = json.loads(Path(vectors).read_text(encoding="utf-8"))
+        if v.get("format") != "physanim-jax test vectors" or v.get("version") != 1:
+            raise ValueError(f"{vectors}: not version 1 physanim-jax test vectors")
+        if v["model_sha256"] != self.side["model_sha256"]:
+            raise ValueError(f"{vectors}: made for another model (its model_sha256 is not the sidecar's)")
+        trace = self.steps(v["clip_index"], v["start_frame"], v["steps"])
+        first = next(trace)
+        failures = []
+        if np.abs(first["initial_action"] - np.asarray(v["initial_action"], np.float32)).max() > 0:
+            failures.append("start: initial_action differs")
+        fields = {"action": "action", "smoothed_action": "action", "targets": "ctrl", "ctrl": "ctrl",
+                  "reference_qpos": "qpos", "reference_qvel": "qvel", "qpos_after": "qpos", "qvel_after": "qvel"}  # fmt: skip
+        for row, mine in zip(v["rows"], trace, strict=True):
+            tol, bad = row["tolerance"], []
+            for name, kind in fields.items():
+                error = float(np.abs(np.asarray(mine[name], np.float64) - np.asarray(row[name], np.float64)).max())
+                if not error <= tol[kind]:  # NaN is off too
+                    bad.append(f"{name} off by {error:.2e} (tolerance {tol[kind]:.1e})")
+            for item in self.layout:
+                part = mine["observation"][item["start"] : item["start"] + item["size"]]
+                error = float(np.abs(np.asarray(part, np.float64) - np.asarray(row["observation"][item["name"]], np.float64)).max())
+                if not error <= tol["observation"]:
+                    bad.append(f"observation {item['name']} off by {error:.2e} (tolerance {tol['observation']:.1e})")
+            if bad:
+                failures.append(f"step {row['step']}: " + "; ".join(bad[:3]) + (f"; and {len(bad) - 3} more" if len(bad) > 3 else ""))
+        return failures
 
 
 def main(argv=None) -> None:
@@ -287,8 +330,15 @@ def main(argv=None) -> None:
     p.add_argument("--seconds", type=float, default=4.0)
     p.add_argument("--float64", action="store_true", help="keep the state in float64 (not the trainer's float32)")
     p.add_argument("--out", help="write the simulated qpos [T + 1, nq] here (.npy)")
+    p.add_argument("--check", metavar="VECTORS", help="compare with test vectors (physanim export --vectors); exit 1 if off")
     args = p.parse_args(argv)
     rt = Runtime(args.sidecar, trainer_precision=not args.float64)
+    if args.check:
+        failures = rt.check(args.check)
+        for line in failures[:20]:
+            print(line)
+        print(f"{len(failures)} step(s) off the test vectors" if failures else "matches the test vectors")
+        raise SystemExit(1 if failures else 0)
     steps = int(round(args.seconds / rt.side["timing"]["control_dt"]))
     qpos = rt.run(args.clip, args.start_frame, steps)
     if args.out:

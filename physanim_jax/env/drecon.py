@@ -107,8 +107,10 @@ class DReConEnv:
                 raise ValueError("env.failure_starts needs a controller that plays clip frames as they are (clip playback)")
             self.start_sampler = StartSampler(self.library, config.failure_starts)
         self.feedforward_gain = jnp.asarray(ragdoll.kd / ragdoll.kp, jnp.float32)
-        self.lower = jnp.asarray(ragdoll.lower, jnp.float32)
-        self.upper = jnp.asarray(ragdoll.upper, jnp.float32)
+        # The limits MuJoCo clamps ctrl to (the MJCF's six-digit values; actuators in hinge order),
+        # so the targets' scaling and the engine's clamp use one set, the one the sidecar states.
+        limits = np.asarray(ragdoll.model.actuator_ctrlrange, np.float32)
+        self.lower, self.upper = jnp.asarray(limits[:, 0]), jnp.asarray(limits[:, 1])
         self._motor = motors.MOTORS[config.motor]
         observation = OBSERVATIONS[config.observation]
         self._observe = observation.observe
@@ -170,7 +172,7 @@ class DReConEnv:
         action = self._motor.initial_action(qpos[self.qpos_adr], self.lower, self.upper)
         zero = jnp.zeros((), jnp.float32)
         # The metrics' names are what the reward and termination functions return, read from
-        # their shapes alone (AutoReset resets every step: nothing is computed for them here).
+        # their shapes alone (AutoReset keeps the finished step's: nothing is computed for them here).
         unpushed = jnp.asarray(self.slack_steps, jnp.int32)
         shapes = jax.eval_shape(lambda: self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True), unpushed)[1])
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
@@ -214,6 +216,19 @@ class DReConEnv:
         metrics |= {f"truncation/{k}": v.astype(jnp.float32) for k, v in truncated.items()}
         return reward, metrics, any_flag(terminated), any_flag(truncated)
 
+    def servo_controls(self, previous: jax.Array, action: jax.Array, ref_qpos: jax.Array, ref_qvel: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(y, targets, ctrl) of a step: the smoothed action from the `previous` one, the PD
+        targets against the reference pose the step moves to, and the servos' ctrl (the targets
+        plus the velocity feedforward, when on)."""
+        cfg = self.config
+        y = motors.smooth(previous, action, cfg.action_smoothing)
+        targets = self._motor.targets(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
+        if not cfg.velocity_feedforward:
+            return y, targets, targets
+        # MuJoCo's servo is kp (ctrl - q) - kd qdot: shifting ctrl by (kd / kp) qdot_ref makes
+        # it kp (target - q) + kd (qdot_ref - qdot), damping relative to the reference's motion.
+        return y, targets, targets + self.feedforward_gain * ref_qvel[self.tables.dof_adr]
+
     def step(self, state: EnvState, action: jax.Array, push: jax.Array | None = None, inputs: jax.Array | None = None) -> EnvState:
         """One control step: the reference moves on, the motors track it, physics runs, then score.
 
@@ -226,12 +241,7 @@ class DReConEnv:
         cfg = self.config
         controller = self.controller.step(state.reference, inputs)
         ref_qpos, ref_qvel = self.controller.pose(controller)
-        y = motors.smooth(state.action, action, cfg.action_smoothing)
-        ctrl = self._motor.targets(y, ref_qpos[self.qpos_adr], self.lower, self.upper, cfg.residual_scale)
-        if cfg.velocity_feedforward:
-            # MuJoCo's servo is kp (ctrl - q) - kd qdot: shifting ctrl by (kd / kp) qdot_ref makes
-            # it kp (target - q) + kd (qdot_ref - qdot), damping relative to the reference's motion.
-            ctrl = ctrl + self.feedforward_gain * ref_qvel[self.tables.dof_adr]
+        y, _, ctrl = self.servo_controls(state.action, action, ref_qpos, ref_qvel)
         perturbation, scales = state.perturbation, None
         if push is not None:
             xfrc = jnp.zeros((self.model.nbody, 6), jnp.float32).at[self.push_body, :3].set(push)

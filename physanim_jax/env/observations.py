@@ -46,6 +46,19 @@ class Inputs(NamedTuple):
 PER_HINGE = "per_hinge"
 """A term's size when it holds one value per hinge (N_dof)."""
 
+FRAMES = {
+    "character": "the row's character's own character frame (origin at its centre of mass, axes rotated by its heading"
+    " only): the simulated character's quantities in the simulated frame, the reference's in the reference frame;"
+    " a difference subtracts the two, each in its own frame",
+    "simulated_character": "the simulated character's character frame, whichever character the quantity belongs to",
+    "root": "the simulated root body's frame (its world rotation R_root, no translation)",
+    "world": "the world frame (+Z up, metres)",
+    "joint": "per hinge, in action.layout order: the joint's own coordinate (radians, rad/s about axis_in_body_frame)",
+    "action": "per hinge, in action.layout order: the smoothed action's units ([-1, 1])",
+    "sin_cos": "an angle d as (sin d, cos d)",
+}
+"""What each observation row's `frame` means (`Term.frame`); the sidecar states it."""
+
 
 class Term(NamedTuple):
     """One named slice: `fn(inputs) -> [size]` (inside `PerBody`: `[N_observed, size]`).

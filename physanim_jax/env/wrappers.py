@@ -6,7 +6,8 @@ The stack is fixed: `AutoReset(env)`, then `Batched` (vmap) on the outside.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
+
+from physanim_jax.batching import where_due
 
 
 class AutoReset:
@@ -16,10 +17,17 @@ class AutoReset:
     `step(state, action, start_weights)`: the fresh episodes start where `env.reset(key,
     start_weights)` draws them (the failure-weighted starts, `env.starts`); without it, a plain
     `env.reset(key)`.
+
+    Under `vmap` only the rows that ended run the reset (`batching.where_due`), at most
+    `reset_share` of the batch at the cost of those rows alone; when more end in one step, every
+    row runs it and the ended ones take it. Episodes last tens to hundreds of steps, so a step
+    ends a few rows in a thousand; in the first iterations, where most fall within a second, a
+    few percent. 1: every row resets every step, as a plain `vmap` would. The values are the same.
     """
 
-    def __init__(self, env):
+    def __init__(self, env, reset_share: float = 1 / 8):
         self.env = env
+        self.reset_share = reset_share
 
     def __getattr__(self, name):
         return getattr(self.env, name)
@@ -30,14 +38,9 @@ class AutoReset:
     def step(self, state, action: jax.Array, start_weights=None):
         state = self.env.step(state, action)
         key, sub = jax.random.split(state.rng)
-        fresh = self.env.reset(sub) if start_weights is None else self.env.reset(sub, start_weights)
-        done = state.done > 0
-
-        def pick(new, old):
-            return jnp.where(jnp.reshape(done, (1,) * jnp.ndim(old)) if jnp.ndim(old) else done, new, old)
-
-        restarted = fresh.replace(reward=state.reward, terminated=state.terminated, truncated=state.truncated, metrics=state.metrics)
-        return jax.tree.map(pick, restarted, state).replace(rng=key)
+        args = (sub,) if start_weights is None else (sub, start_weights)
+        fresh = where_due(state.done > 0, self.env.reset, args, state, self.reset_share)
+        return fresh.replace(reward=state.reward, terminated=state.terminated, truncated=state.truncated, metrics=state.metrics, rng=key)
 
 
 class Batched:

@@ -12,14 +12,22 @@ import onnx
 from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.export.onnx_policy import policy_to_onnx
 from physanim_jax.export.sidecar import make_sidecar, onnx_metadata
+from physanim_jax.export.vectors import make_vectors
 from physanim_jax.io import atomic_path
 
 
 def export_policy(
-    path: str | os.PathLike, out: str | os.PathLike, flavour: str = "mlagents", step: int | None = None
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    flavour: str = "mlagents",
+    step: int | None = None,
+    vectors: str | os.PathLike | None = None,
+    vector_steps: int = 60,
 ) -> tuple[Path, Path]:
     """Write the deterministic policy as ONNX at `out` and its sidecar at `out` with `.json`;
-    both atomically (an error leaves neither half-written). Returns their paths."""
+    both atomically (an error leaves neither half-written). Returns their paths. `vectors`: also
+    write test vectors there (`vectors.make_vectors`: `vector_steps` control steps from the first
+    clip's first frame)."""
     policy = load_policy(path, step)
     out = Path(out)
     if out.suffix != ".onnx":
@@ -40,4 +48,8 @@ def export_policy(
         Path(model_tmp).write_bytes(data)
         Path(side_tmp).write_text(json.dumps(sidecar, indent=1) + "\n", encoding="utf-8")
         onnx.checker.check_model(model_tmp)
+    if vectors is not None:
+        table = make_vectors(policy, steps=vector_steps, model_sha256=hashlib.sha256(data).hexdigest())
+        with atomic_path(vectors) as tmp:
+            Path(tmp).write_text(json.dumps(table) + "\n", encoding="utf-8")
     return out, side

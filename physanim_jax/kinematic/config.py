@@ -24,6 +24,7 @@ MATCHING_RANGES = {
         SECONDS,
     ),  # fmt: skip
     "speed_range": Range(0, 100, open_low=True, unit="m/s"),
+    "batch_search_share": Range(0, 1, open_low=True),
 }
 """The numbers each `MatchingConfig` field takes (`checks.check_fields`)."""
 
@@ -96,6 +97,11 @@ class MatchingConfig:
     walks) trade places more than once a second, each swap a transition."""
     command_tolerance: float = 1e-3
     """An explicit command differing from the last by more than this (rad, m/s) forces a search."""
+    batch_search_share: float = 0.5
+    """Speed only, never the decisions: in a batch, up to this share of the rows searches at the
+    cost of those rows alone (`batching.where_due`); when more are due, every row searches. A
+    search is due every `search_every` (a third of the rows at 30 Hz), on a new command and at a
+    clip's end. 1: every row searches every step, as a plain `vmap` would."""
 
     def __post_init__(self):
         check_fields(self, "env.matching", MATCHING_RANGES)

@@ -31,6 +31,7 @@ candidate; the end-clamp and end margin apply to non-cyclic clips only.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -41,6 +42,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from physanim_jax.batching import where_due
 from physanim_jax.kinematic.clips import (
     ClipLibrary,
     KinematicController,
@@ -617,6 +619,21 @@ def _turn_warp(db: MotionDatabase, state: MatchingState, goal_facing: jax.Array)
     return state._replace(playback=pb._replace(offset=_compose(about, pb.offset)), offsets=PoseOffsets(x, v), turn=turn, pivot=pivot)
 
 
+def _search_and_jump(db: MotionDatabase, state: MatchingState, here: jax.Array, at_end: jax.Array, speed: jax.Array) -> MatchingState:
+    """A due search: `state` jumped to the best frame (re-rooted so its character frame lands
+    on `here`, the current one, and the pose's jump handed to the inertialization offsets), or
+    `state` itself when staying wins."""
+    pb = state.playback
+    clip, frame, switched, jump_rate = search(db, query(db, state), pb.clip, pb.frame, at_end, speed)
+    dst = state._replace(
+        playback=PlaybackState(clip=clip, frame=frame, offset=_compose(here, _inverse(db.frame[clip, frame]))),
+        phase=jnp.float32(0.0),
+        rate=jump_rate,
+    )
+    jumped = pose_difference(db, apply_offsets(db, *played_pose(db, state), state.offsets), played_pose(db, dst))
+    return _select(switched, dst._replace(offsets=jumped), state)
+
+
 def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None = None) -> MatchingState:
     """One control step. `cmd`: the joystick now (scripted play); None: the random joystick
     (a new world-frame command at random intervals, `MatchingConfig.command_interval`, at a
@@ -641,16 +658,7 @@ def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None 
     at_end = ~db.candidate[pb.clip, pb.frame]
     due = (state.since_search + 1 >= db.search_every) | changed | at_end
     speed = jnp.linalg.norm(goal_velocity)
-    clip, frame, switched, jump_rate = search(db, query(db, state), pb.clip, pb.frame, at_end, speed)
-    switched = switched & due
-    # Re-root the new clip so its character frame lands on the current one.
-    dst = state._replace(
-        playback=PlaybackState(clip=clip, frame=frame, offset=_compose(here, _inverse(db.frame[clip, frame]))),
-        phase=jnp.float32(0.0),
-        rate=jump_rate,
-    )
-    jumped = pose_difference(db, apply_offsets(db, *played_pose(db, state), state.offsets), played_pose(db, dst))
-    state = _select(switched, dst._replace(offsets=jumped), state)
+    state = where_due(due, functools.partial(_search_and_jump, db), (state, here, at_end, speed), state, cfg.batch_search_share)
 
     playback, offsets, rate, phase = state.playback, state.offsets, state.rate, state.phase
     if db.warps_rate:

@@ -28,11 +28,20 @@ _BODY_BITS = {False: (0, 1), True: (2, 3)}
 _GEOM_TYPES = {"capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE, "box": mujoco.mjtGeom.mjGEOM_BOX}
 
 
+COLLIDER_SIZES = {
+    "capsule": "size = (radius, half-length of the cylinder between the two hemispheres), the cylinder along the"
+    " collider frame's z axis (MuJoCo's capsule: total length 2 (half-length + radius))",
+    "sphere": "size = (radius)",
+    "box": "size = half extents along the collider frame's x, y, z",
+}
+"""What a `Collider`'s size holds per kind (the sidecar states it)."""
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Collider:
-    """One body's collider, in the body frame: "capsule" (size = radius, half-length of the
-    cylinder), "sphere" (size = radius) or "box" (size = half extents), centred at `pos`, its
-    axis (capsule) or x, y, z (box) rotated by `quat` from the body frame."""
+    """One body's collider, in the body frame: "capsule", "sphere" or "box" (size as
+    `COLLIDER_SIZES` says), centred at `pos`, its axis (capsule) or x, y, z (box) rotated by
+    `quat` from the body frame."""
 
     kind: str
     pos: np.ndarray

@@ -49,11 +49,13 @@ class TrainState(struct.PyTreeNode):
 
 
 class Trainer(NamedTuple):
-    """init(key) -> TrainState; iterate(TrainState) -> (TrainState, metrics: dict of scalars).
-    Both jitted; `iterate` donates its input."""
+    """init(key) -> TrainState; iterate(TrainState) -> (TrainState, metrics: dict of scalars);
+    collect(TrainState): the rollout `iterate` starts with, alone (for profiling:
+    `benchmarks/train_profile.py`). All jitted; `iterate` donates its input."""
 
     init: Callable[[jax.Array], TrainState]
     iterate: Callable[[TrainState], tuple[TrainState, dict]]
+    collect: Callable[[TrainState], tuple]
     networks: nets.Networks
     mesh: Mesh
 
@@ -193,10 +195,15 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
         minibatches = jax.tree.map(lambda x: jnp.reshape(x[perm], (M, -1) + x.shape[1:]), data)
         return jax.lax.scan(sgd_step, carry, minibatches)
 
+    def collect(ts: TrainState):
+        """The iteration's rollout: ((env states, episode tallies) after it, its transitions [T, B])."""
+        k_roll = jax.random.split(ts.key, 3)[1]
+        return rollout(ts, k_roll, None if sampler is None else sampler.weights(ts.start_stats))
+
     def iterate(ts: TrainState):
-        key, k_roll, k_sgd = jax.random.split(ts.key, 3)
+        key, _, k_sgd = jax.random.split(ts.key, 3)
         start_weights = None if sampler is None else sampler.weights(ts.start_stats)
-        (env_state, ep_ret, ep_len), tr = rollout(ts, k_roll, start_weights)
+        (env_state, ep_ret, ep_len), tr = collect(ts)
         # The update trains the policy that collected the rollout, normaliser included; the
         # rollout's statistics are merged only afterwards, so a moving normaliser never shows
         # up as a policy step (KL, clip fraction) nor trips the adaptive step size.
@@ -232,6 +239,7 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     return Trainer(
         init=jax.jit(init_state, out_shardings=shardings),
         iterate=jax.jit(iterate, in_shardings=(shardings,), out_shardings=(shardings, replicated), donate_argnums=0),
+        collect=jax.jit(collect, in_shardings=(shardings,)),
         networks=networks,
         mesh=mesh,
     )

@@ -39,10 +39,10 @@ def deepmimic_env():
     return DReConEnv(*_character(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"]), EnvConfig(physics="mujoco"))
 
 
-def make_rollout_from(env):
+def make_rollout_from(env, reset_share: float = 1 / 8):
     """A jitted rollout of a batched, auto-resetting env from given states: (states [B, ...],
-    actions [T, B, A]) -> states [T, B, ...] after each step."""
-    batched = Batched(AutoReset(env))
+    actions [T, B, A]) -> states [T, B, ...] after each step. `reset_share`: `AutoReset`'s."""
+    batched = Batched(AutoReset(env, reset_share))
 
     @jax.jit
     def rollout(states, actions):
@@ -51,10 +51,10 @@ def make_rollout_from(env):
     return rollout
 
 
-def make_rollout(env):
+def make_rollout(env, reset_share: float = 1 / 8):
     """A jitted rollout of a batched, auto-resetting env: (key, actions [T, B, A]) -> states [T, B, ...]."""
-    batched = Batched(AutoReset(env))
-    run = make_rollout_from(env)
+    batched = Batched(AutoReset(env, reset_share))
+    run = make_rollout_from(env, reset_share)
     return jax.jit(lambda key, actions: run(batched.reset(key, actions.shape[1]), actions))
 
 
@@ -62,6 +62,12 @@ def make_rollout(env):
 def rollout_from():
     """`make_rollout_from`, for the tests that start a rollout from states they changed."""
     return make_rollout_from
+
+
+@pytest.fixture(scope="session")
+def rollout_of():
+    """`make_rollout`, for the tests that build their own env."""
+    return make_rollout
 
 
 @pytest.fixture(scope="session")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
-from physanim_jax.env.physics import make_mjx_physics, make_mujoco_physics
+from physanim_jax.env.physics import ModelScales, make_mjx_physics, make_mujoco_physics
 from physanim_jax.kinematic.clips import playback_pose, playback_reset
 
 
@@ -15,39 +15,55 @@ def c_env(cmu_character):
     return DReConEnv(*cmu_character, EnvConfig(physics="mujoco"))
 
 
-def test_backends_step_the_same_model_to_the_same_state(cmu_env):
-    """From the same airborne state and the same PD targets, MJX (float32) and the C engine
-    (float64) agree over three control steps (12 physics steps).
+def test_backends_step_the_same_model_to_the_same_state_pushed_and_scaled_alike(cmu_env):
+    """From the same airborne states and PD targets, MJX (float32) and the C engine (float64)
+    agree over three control steps (12 physics steps): one ragdoll nominal, one with a push on a
+    hand and one on the chest, each with friction and masses scaled per simulation (MJX replaces
+    the model's fields inside the vmapped step; the C engine sets per-simulation model fields and
+    recomputes its constants). One batch, so MJX compiles one program.
 
     In the air and with servos below their force limits the two solve the same equations and
     differ by rounding only (MJX and the state between calls are float32): measured 1.2e-7 on
-    qpos, 3.6e-7 m on xpos and 3e-6 on cvel here. The tolerances (1e-4, 1e-4, 1e-3) leave two
+    qpos, 3.6e-7 m on xpos and 3e-6 on cvel unpushed. The tolerances (1e-4, 1e-4, 1e-3) leave two
     orders of magnitude for other CPUs and XLA versions, while a wrong sign, frame or a missing
-    substep (>= 1e-2) still fails. Contacts
-    and saturated servos are where the engines differ by design (see test_builder.py's xfail)."""
-    model = cmu_env.model
-    mjx_physics = make_mjx_physics(model, cmu_env.config.substeps)
-    c_physics = make_mujoco_physics(model, cmu_env.config.substeps, nthread=1)
-    controller = playback_reset(cmu_env.library, jax.random.key(11))
-    qpos, _ = playback_pose(cmu_env.library, controller)
-    qpos = qpos.at[2].add(0.5)
-    qvel = jnp.zeros(model.nv)
-    ctrl = jnp.clip(qpos[cmu_env.qpos_adr] + 0.02, cmu_env.lower, cmu_env.upper)
+    substep (>= 1e-2) still fails. Contacts and saturated servos are where the engines differ by
+    design (see test_builder.py's xfail)."""
+    model, substeps = cmu_env.model, cmu_env.config.substeps
+    qpos, _ = playback_pose(cmu_env.library, playback_reset(cmu_env.library, jax.random.key(11)))
+    qpos = jnp.stack([qpos.at[2].add(0.5)] * 3)
+    qvel = jnp.zeros((3, model.nv))
+    ctrl = jnp.clip(qpos[:, cmu_env.qpos_adr] + jnp.array([[0.02], [0.0], [0.0]]), cmu_env.lower, cmu_env.upper)
+    hand = int(np.argmin(cmu_env.ragdoll.body_masses))
+    xfrc = jnp.zeros((3, model.nbody, 6)).at[1, cmu_env.ragdoll.body_ids[hand], 0].set(30.0).at[2, cmu_env.push_body, 1].set(200.0)
+    mass = jnp.stack([jnp.ones(model.nbody), jnp.full(model.nbody, 0.85), jnp.linspace(0.9, 1.15, model.nbody)])
+    scales = ModelScales(friction=jnp.array([1.0, 0.8, 1.2]), mass=mass)
 
-    def roll(physics):
-        state = physics.init(qpos, qvel)
+    def roll(physics, scales, xfrc):
+        step = jax.jit(jax.vmap(physics.step))
+        state = jax.vmap(physics.init)(qpos, qvel)
         out = []
         for _ in range(3):
-            state, kin = jax.jit(physics.step)(state, ctrl)
+            state, kin = step(state, ctrl, xfrc, scales)
             out.append(kin)
         return out
 
-    for k_mjx, k_c in zip(roll(mjx_physics), roll(c_physics)):
+    c = make_mujoco_physics(model, substeps, nthread=1)
+    c_kin = roll(c, scales, xfrc)
+    for k_mjx, k_c in zip(roll(make_mjx_physics(model, substeps), scales, xfrc), c_kin):
         np.testing.assert_allclose(np.asarray(k_mjx.qpos), np.asarray(k_c.qpos), atol=1e-4)
         np.testing.assert_allclose(np.asarray(k_mjx.xpos), np.asarray(k_c.xpos), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(k_mjx.subtree_com), np.asarray(k_c.subtree_com), atol=1e-4)
         np.testing.assert_allclose(np.asarray(k_mjx.cvel), np.asarray(k_c.cvel), atol=1e-3)
     # Falling: the root has really moved, so the comparison is not of two frozen states.
-    assert float(k_c.qpos[2]) < float(qpos[2]) - 0.02
+    assert float(c_kin[-1].qpos[0, 2]) < float(qpos[0, 2]) - 0.02
+    # The nominal batch (no pushes, the model's own friction and masses) is what the scaled row 0
+    # stepped, and the pushed, scaled rows differ from it.
+    nominal = roll(c, None, None)[-1]
+    np.testing.assert_allclose(np.asarray(nominal.qpos[0]), np.asarray(c_kin[-1].qpos[0]), atol=1e-6)
+    for e in (1, 2):
+        assert np.abs(np.asarray(c_kin[-1].qpos[e]) - np.asarray(nominal.qpos[e])).max() > 1e-3, e
+    # The nominal call after scaled ones still simulates the nominal model (its own Batch).
+    np.testing.assert_array_equal(np.asarray(roll(c, None, None)[-1].qpos), np.asarray(nominal.qpos))
 
 
 def test_c_backend_kinematics_match_mjx(cmu_env):
@@ -61,27 +77,25 @@ def test_c_backend_kinematics_match_mjx(cmu_env):
         np.testing.assert_allclose(np.asarray(getattr(k_mjx, field)), np.asarray(getattr(k_c, field)), atol=2e-5, err_msg=field)
 
 
-def _rollout(env, key, actions):
-    batched = Batched(AutoReset(env))
-
-    @jax.jit
-    def run(key, actions):
-        states = batched.reset(key, actions.shape[1])
-        return jax.lax.scan(lambda s, a: (batched.step(s, a),) * 2, states, actions)[1]
-
-    return run(key, actions)
-
-
-def test_c_backend_batched_rollout_is_deterministic_and_resets(c_env):
+def test_c_backend_batched_rollout_is_deterministic_and_resets(c_env, rollout_of):
+    """Two runs of the same seed are identical, and so is a third whose every row runs the reset
+    every step (`reset_share` 1, a plain vmap's cost): resetting only the rows that ended
+    (`AutoReset`'s default, `batching.where_due`) changes nothing but the cost."""
     actions = jax.random.uniform(jax.random.key(1), (40, 16, c_env.action_size), minval=-1.0, maxval=1.0)
-    a = _rollout(c_env, jax.random.key(0), actions)
-    b = _rollout(c_env, jax.random.key(0), actions)
-    np.testing.assert_array_equal(np.asarray(a.physics.qpos), np.asarray(b.physics.qpos))
-    np.testing.assert_array_equal(np.asarray(a.reward), np.asarray(b.reward))
+    a = rollout_of(c_env)(jax.random.key(0), actions)
+    b = rollout_of(c_env)(jax.random.key(0), actions)
+    every = rollout_of(c_env, reset_share=1.0)(jax.random.key(0), actions)
+    for other in (b, every):
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(other), strict=True):
+            if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+                x, y = jax.random.key_data(x), jax.random.key_data(y)
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert bool(jnp.all(jnp.isfinite(a.obs)))
-    # Random actions knock ragdolls over: episodes end and restart inside the scan.
+    # Random actions knock ragdolls over: episodes end and restart inside the scan, on some steps
+    # fewer than the gathered reset holds (2 of 16 rows), so it is the gathered reset that ran.
     done = np.asarray(a.done)
-    assert done.sum() > 0
+    ended = done.sum(1)
+    assert ((ended > 0) & (ended <= 2)).any(), ended
     t, e = np.nonzero(done[:-1])
     assert np.all(np.asarray(a.step)[t, e] == 0)
     # The next step is the new episode's first, unless that episode ended at once too (a reset

@@ -1,6 +1,6 @@
 """Training's perturbations (`EnvConfig.perturbation`): pushes change the trajectory from the
-first push on and replay from the seed; an explicit push (evaluation, play) turns them off; both
-physics backends push any body and scale friction and masses alike."""
+first push on and replay from the seed; an explicit push (evaluation, play) turns them off. That
+both physics backends push any body and scale friction and masses alike is in test_backends.py."""
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +10,6 @@ import pytest
 from physanim_jax.env import DReConEnv, EnvConfig
 from physanim_jax.env.config import PerturbationConfig
 from physanim_jax.env.perturbations import push_body_probabilities
-from physanim_jax.env.physics import ModelScales, make_mjx_physics, make_mujoco_physics
 from physanim_jax.kinematic.clips import PlaybackState, playback_pose, playback_reset
 
 STEPS = 12
@@ -107,40 +106,6 @@ def test_pushes_land_on_the_torso_mostly(cmu_character):
     assert p.sum() == pytest.approx(1.0) and p[torso].sum() == pytest.approx(0.6 + 0.4 * ragdoll.body_masses[torso].sum() / ragdoll.body_masses.sum())
     light = int(np.argmin(ragdoll.body_masses))
     assert p[light] < 0.01
-
-
-def test_both_backends_push_any_body_and_scale_masses_alike(cmu_env):
-    """In the air, with a push on a hand and on the chest and masses scaled per simulation, MJX
-    (the model's fields replaced inside the vmapped step) and the C engine (per-simulation model
-    fields, constants recomputed) agree, and differ from the nominal, unpushed ragdoll."""
-    model, substeps = cmu_env.model, cmu_env.config.substeps
-    qpos, _ = playback_pose(cmu_env.library, playback_reset(cmu_env.library, jax.random.key(11)))
-    qpos = jnp.stack([qpos.at[2].add(0.5)] * 2)
-    qvel = jnp.zeros((2, model.nv))
-    ctrl = jnp.clip(qpos[:, cmu_env.qpos_adr], cmu_env.lower, cmu_env.upper)
-    hand = int(np.argmin(cmu_env.ragdoll.body_masses))
-    xfrc = jnp.zeros((2, model.nbody, 6)).at[0, cmu_env.ragdoll.body_ids[hand], 0].set(30.0).at[1, cmu_env.push_body, 1].set(200.0)
-    mass = jnp.stack([jnp.full(model.nbody, 0.85), jnp.linspace(0.9, 1.15, model.nbody)])
-    scales = ModelScales(friction=jnp.array([0.8, 1.2]), mass=mass)
-
-    def roll(physics, scales, xfrc):
-        step = jax.jit(jax.vmap(physics.step))
-        state = jax.vmap(physics.init)(qpos, qvel)
-        for _ in range(3):
-            state, kin = step(state, ctrl, xfrc, scales)
-        return kin
-
-    mjx_kin = roll(make_mjx_physics(model, substeps), scales, xfrc)
-    c = make_mujoco_physics(model, substeps, nthread=1)
-    c_kin = roll(c, scales, xfrc)
-    np.testing.assert_allclose(np.asarray(mjx_kin.qpos), np.asarray(c_kin.qpos), atol=1e-4)
-    np.testing.assert_allclose(np.asarray(mjx_kin.subtree_com), np.asarray(c_kin.subtree_com), atol=1e-4)
-    nominal = roll(c, None, None)
-    for e in range(2):
-        assert np.abs(np.asarray(c_kin.qpos[e]) - np.asarray(nominal.qpos[e])).max() > 1e-3, e
-    # The nominal call after scaled ones still simulates the nominal model (its own Batch).
-    again = roll(c, None, None)
-    np.testing.assert_array_equal(np.asarray(again.qpos), np.asarray(nominal.qpos))
 
 
 def test_after_a_push_the_head_may_stray_to_the_pushed_distance(envs):

@@ -45,3 +45,36 @@ def test_auto_reset_restarts_from_fresh_states_and_keeps_the_final_step():
     # Each restart draws a new random start: not one cached state.
     assert not np.array_equal(starts[0], starts[1]) and not np.array_equal(starts[1], starts[2])
     assert len(set(starts[1].tolist())) > 1
+
+
+class _StaggeredEnv(_StubEnv):
+    """Fails when its counter reaches a length drawn per episode (2 to 6 steps), so rows end at different steps."""
+
+    def step(self, state, action):
+        counter = state.counter + 1
+        failed = (counter >= 2 + state.start % 5).astype(jnp.float32)
+        return state.replace(counter=counter, reward=action, terminated=failed, metrics={"m": counter.astype(jnp.float32)})
+
+
+def test_auto_reset_of_the_rows_that_ended_alone_matches_resetting_every_row():
+    n, steps = 64, 12
+    gathered = AutoReset(_StaggeredEnv())
+    every = AutoReset(_StaggeredEnv(), reset_share=1.0)  # the batch rule's fallback: every row resets, then a select
+    runs = {}
+    ended = []
+    for name, wrapper in (("gathered", gathered), ("every", every)):
+        env = Batched(wrapper)
+        step = jax.jit(env.step)
+        state = env.reset(jax.random.key(1), n)
+        trace = []
+        for t in range(steps):
+            state = step(state, jnp.full((n,), float(t)))
+            trace.append(jax.tree.map(np.asarray, (state.counter, state.start, state.done, state.metrics["m"], jax.random.key_data(state.rng))))
+            if name == "every":
+                ended.append(int(np.sum(np.asarray(state.done))))
+        runs[name] = trace
+    # Some steps end fewer rows than the gathered batch holds (8 of 64), some more (the fallback).
+    assert min(ended) <= 8 < max(ended), ended
+    for a, b in zip(runs["gathered"], runs["every"]):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)

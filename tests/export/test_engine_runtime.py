@@ -34,11 +34,35 @@ def load_runtime():
 
 @pytest.fixture(scope="module")
 def exported(run_dir, tmp_path_factory) -> Path:
-    """The sidecar path of `export_policy` on the suite's tiny run (policy.onnx beside it)."""
+    """The sidecar path of `export_policy` on the suite's tiny run (policy.onnx beside it, and
+    30 steps of test vectors as vectors.json)."""
     from physanim_jax.export.policy import export_policy
 
-    _, side = export_policy(run_dir, tmp_path_factory.mktemp("engine") / "policy.onnx")
+    folder = tmp_path_factory.mktemp("engine")
+    _, side = export_policy(run_dir, folder / "policy.onnx", vectors=folder / "vectors.json", vector_steps=30)
     return side
+
+
+def test_the_runtime_passes_its_test_vectors_and_a_wrong_port_does_not(exported, tmp_path):
+    """The vectors validate against their schema; the runtime checks itself against them (no
+    step off), and against vectors with one ctrl value moved by 1e-3 it names that step."""
+    import jsonschema
+
+    from physanim_jax.export.vectors import SCHEMA
+
+    vectors = exported.with_name("vectors.json")
+    table = json.loads(vectors.read_text(encoding="utf-8"))
+    jsonschema.validate(table, json.loads(SCHEMA.read_text(encoding="utf-8")), cls=jsonschema.Draft202012Validator)
+    assert table["steps"] == len(table["rows"]) == 30
+    runtime = load_runtime().Runtime(exported)
+    assert runtime.check(vectors) == []
+    table["rows"][12]["ctrl"][3] += 1e-3
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps(table), encoding="utf-8")
+    (failure,) = runtime.check(wrong)
+    assert failure.startswith("step 12: ctrl off by 1.00e-03")
+    done = subprocess.run([sys.executable, str(RUNTIME), str(exported), "--check", str(wrong)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and "1 step(s) off the test vectors" in done.stdout
 
 
 @pytest.fixture(scope="module")
@@ -114,3 +138,23 @@ def test_runtime_refuses_a_controller_it_cannot_run(exported, tmp_path):
     (tmp_path / exported.name).write_text(json.dumps(side), encoding="utf-8")
     with pytest.raises(ValueError, match="motion_matching controller"):
         load_runtime().Runtime(tmp_path / exported.name)
+
+
+def test_the_hinges_qpos_indices_are_not_the_action_order_on_the_deepmimic_humanoid(deepmimic_exported):
+    """A port that reads qpos[7:] in action order is wrong on the DeepMimic humanoid (MuJoCo
+    numbers joints depth first): the sidecar's qpos_index is what the MJCF says, and reading in
+    order gives other angles."""
+    import mujoco
+
+    _, exported = deepmimic_exported
+    side = json.loads(exported.read_text(encoding="utf-8"))
+    layout = side["action"]["layout"]
+    model = mujoco.MjModel.from_xml_string(side["ragdoll"]["mjcf"])
+    for a in layout:
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, a["joint"])
+        assert (a["qpos_index"], a["qvel_index"]) == (int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])), a["joint"]
+    index = np.array([a["qpos_index"] for a in layout])
+    qpos = np.asarray(side["reference"]["clips"][0]["qpos"][10], np.float32)
+    in_order = qpos[7 : 7 + len(layout)]
+    assert not np.array_equal(index, np.arange(7, 7 + len(layout)))
+    assert np.abs(in_order - qpos[index]).max() > 0.5

@@ -322,3 +322,35 @@ def test_the_rig_mapping_drives_the_rig_from_the_sidecar_alone(exported, policy)
     # Quaternions up to sign.
     dots = np.abs(np.sum(rotations / np.linalg.norm(rotations, axis=-1, keepdims=True) * want_r, axis=-1))
     np.testing.assert_allclose(dots, 1.0, atol=1e-9)
+
+
+def test_what_a_port_to_another_engine_reads(exported, ragdoll, policy, env):
+    """Sidecar 5: per action row its indices, armature and limits as trained (the MJCF's ctrlrange,
+    as float32: what the env scales targets by and MuJoCo clamps ctrl to); per body the MJCF's
+    centre of mass, inertia and collider friction; the episode rules; the frames' meanings."""
+    from physanim_jax.env.observations import FRAMES
+    from physanim_jax.export.sidecar import explicit_dt_bound
+
+    _, side, _, _ = exported
+    m = mujoco.MjModel.from_xml_string(side["ragdoll"]["mjcf"])
+    for h, a in enumerate(side["action"]["layout"]):
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, a["joint"])
+        assert (a["qpos_index"], a["qvel_index"]) == (int(m.jnt_qposadr[j]), int(m.jnt_dofadr[j]))
+        assert a["armature"] == float(m.dof_armature[a["qvel_index"]]) > 0
+        lo, hi = np.asarray(m.actuator_ctrlrange[h], np.float32)
+        assert (np.float32(a["lower"]), np.float32(a["upper"])) == (lo, hi) == (env.lower[h], env.upper[h])
+        assert a["explicit_dt_bound"] == explicit_dt_bound(a["armature"], a["kp"], a["kd"]) > 0
+    for b in side["ragdoll"]["bodies"]:
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b["name"])
+        np.testing.assert_allclose(b["com_in_body"], m.body_ipos[i])
+        np.testing.assert_allclose(b["inertia_diagonal"], m.body_inertia[i])
+        assert b["collider"]["friction"] == pytest.approx(policy.config.ragdoll.friction)
+        assert len(b["axes"]) == 3 and b["rig_joints"][-1] == b["name"]
+    assert side["physics"]["floor_friction"] == pytest.approx(policy.config.ragdoll.friction)
+    for pair in side["ragdoll"]["excluded_pairs"]:
+        assert all(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) > 0 for n in pair)
+    episode = side["episode"]
+    assert episode["max_head_distance"] == policy.config.env.max_head_distance
+    assert episode["head_body"] in [b["name"] for b in side["ragdoll"]["bodies"]]
+    frames = {row["frame"] for row in side["observation"]["layout"]}
+    assert set(side["observation"]["frames"]) == frames and all(side["observation"]["frames"][f] == FRAMES[f] for f in frames)

@@ -264,3 +264,14 @@ def test_a_steady_walk_stays_on_its_clip(setup):
         assert walking.mean() > 0.95  # after the first 2 s
         rates[bias] = jumped[60:].sum() / (jumped[60:].size * DT)
     assert rates[0.0] > 1.0 and rates[db.config.continuing_bias] < 0.4, rates
+
+
+def test_searching_only_the_due_rows_decides_as_searching_every_row(setup):
+    """Under vmap the due rows alone are searched (`batching.where_due`); with every row searched
+    and selected (`batch_search_share` 1: the fallback when more rows are due) the rollout is identical."""
+    ragdoll, library, db = setup
+    every = build_database(library, ragdoll, MatchingConfig(batch_search_share=1.0))
+    gathered = make_rollout(db, 45, 32)(jax.random.key(11))
+    assert gathered[3].sum() >= 10  # transitions happened
+    for a, b in zip(gathered, make_rollout(every, 45, 32)(jax.random.key(11))):
+        np.testing.assert_array_equal(a, b)
