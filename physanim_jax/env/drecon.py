@@ -120,6 +120,14 @@ class DReConEnv:
         self.observation_layout = observation.layout(observed, self.action_size)
 
     @property
+    def reset_share(self) -> float:
+        """`AutoReset`'s share of a batch reset at those rows' cost alone. Clip playback's reset
+        reads the reference table: cheaper for every row than gathering the rows that ended
+        (256 envs: 13.3k against 10.8k env-steps/s). The others compute the reference pose's
+        kinematics: gathering pays (motion matching: 9.5k against 8.6k)."""
+        return 1.0 if self.reference is not None else 1 / 8
+
+    @property
     def action_size(self) -> int:
         return self.ragdoll.num_dof
 

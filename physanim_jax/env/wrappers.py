@@ -20,14 +20,14 @@ class AutoReset:
 
     Under `vmap` only the rows that ended run the reset (`batching.where_due`), at most
     `reset_share` of the batch at the cost of those rows alone; when more end in one step, every
-    row runs it and the ended ones take it. Episodes last tens to hundreds of steps, so a step
-    ends a few rows in a thousand; in the first iterations, where most fall within a second, a
-    few percent. 1: every row resets every step, as a plain `vmap` would. The values are the same.
+    row runs it and the ended ones take it. 1: every row resets every step, as a plain `vmap`
+    would. The values are the same either way. Default: the env's own `reset_share` (a reset
+    that only reads tables costs less than gathering the rows), else 1/8.
     """
 
-    def __init__(self, env, reset_share: float = 1 / 8):
+    def __init__(self, env, reset_share: float | None = None):
         self.env = env
-        self.reset_share = reset_share
+        self.reset_share = getattr(env, "reset_share", 1 / 8) if reset_share is None else reset_share
 
     def __getattr__(self, name):
         return getattr(self.env, name)

@@ -12,7 +12,7 @@ import onnx
 from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.export.onnx_policy import policy_to_onnx
 from physanim_jax.export.sidecar import make_sidecar, onnx_metadata
-from physanim_jax.export.vectors import make_vectors
+from physanim_jax.export.vectors import check_steps, make_vectors
 from physanim_jax.io import atomic_path
 
 
@@ -28,6 +28,8 @@ def export_policy(
     both atomically (an error leaves neither half-written). Returns their paths. `vectors`: also
     write test vectors there (`vectors.make_vectors`: `vector_steps` control steps from the first
     clip's first frame)."""
+    if vectors is not None:
+        check_steps(vector_steps)  # before anything is written
     policy = load_policy(path, step)
     out = Path(out)
     if out.suffix != ".onnx":

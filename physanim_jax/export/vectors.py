@@ -42,6 +42,12 @@ def _f64(a) -> list:
     return [float(x) for x in np.asarray(a, np.float64).reshape(-1)]
 
 
+def check_steps(steps) -> None:
+    """Refuse a step count outside [1, MAX_STEPS] with one line."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
+        raise ValueError(f"test vectors: steps must be an integer in [1, {MAX_STEPS}], got {steps!r}")
+
+
 def record_steps(policy: LoadedPolicy, env, clip: int, start_frame: int, steps: int) -> dict[str, np.ndarray]:
     """Per step [steps], and the start ("first"): what `play` computes, the deterministic policy
     in `env` (the policy's) from `clip`'s `start_frame` with no pushes and the controller's own
@@ -75,8 +81,7 @@ def record_steps(policy: LoadedPolicy, env, clip: int, start_frame: int, steps: 
 
 def make_vectors(policy: LoadedPolicy, clip: int = 0, start_frame: int = 0, steps: int = 60, model_sha256: str | None = None) -> dict:
     """The test vectors as a JSON-able dict (see the module doc)."""
-    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
-        raise ValueError(f"test vectors: steps must be an integer in [1, {MAX_STEPS}], got {steps!r}")
+    check_steps(steps)
     if not 0 <= clip < len(policy.motions):
         raise ValueError(f"clip {clip} does not exist: there are {len(policy.motions)} clips")
     env = policy.make_env()

@@ -39,7 +39,7 @@ def deepmimic_env():
     return DReConEnv(*_character(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"]), EnvConfig(physics="mujoco"))
 
 
-def make_rollout_from(env, reset_share: float = 1 / 8):
+def make_rollout_from(env, reset_share: float | None = None):
     """A jitted rollout of a batched, auto-resetting env from given states: (states [B, ...],
     actions [T, B, A]) -> states [T, B, ...] after each step. `reset_share`: `AutoReset`'s."""
     batched = Batched(AutoReset(env, reset_share))
@@ -51,7 +51,7 @@ def make_rollout_from(env, reset_share: float = 1 / 8):
     return rollout
 
 
-def make_rollout(env, reset_share: float = 1 / 8):
+def make_rollout(env, reset_share: float | None = None):
     """A jitted rollout of a batched, auto-resetting env: (key, actions [T, B, A]) -> states [T, B, ...]."""
     batched = Batched(AutoReset(env, reset_share))
     run = make_rollout_from(env, reset_share)

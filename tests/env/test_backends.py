@@ -78,14 +78,14 @@ def test_c_backend_kinematics_match_mjx(cmu_env):
 
 
 def test_c_backend_batched_rollout_is_deterministic_and_resets(c_env, rollout_of):
-    """Two runs of the same seed are identical, and so is a third whose every row runs the reset
-    every step (`reset_share` 1, a plain vmap's cost): resetting only the rows that ended
-    (`AutoReset`'s default, `batching.where_due`) changes nothing but the cost."""
+    """Two runs of the same seed are identical, and so is a third that resets only the rows
+    that ended (`reset_share` 1/8, `batching.where_due`; clip playback's own default resets every
+    row, which costs it less): gathering the rows changes nothing but the cost."""
     actions = jax.random.uniform(jax.random.key(1), (40, 16, c_env.action_size), minval=-1.0, maxval=1.0)
     a = rollout_of(c_env)(jax.random.key(0), actions)
     b = rollout_of(c_env)(jax.random.key(0), actions)
-    every = rollout_of(c_env, reset_share=1.0)(jax.random.key(0), actions)
-    for other in (b, every):
+    gathered = rollout_of(c_env, reset_share=1 / 8)(jax.random.key(0), actions)
+    for other in (b, gathered):
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(other), strict=True):
             if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
                 x, y = jax.random.key_data(x), jax.random.key_data(y)

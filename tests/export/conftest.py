@@ -97,3 +97,15 @@ def onnx_runner():
 def reference_actions():
     """`jax_actions` as a fixture."""
     return jax_actions
+
+
+@pytest.fixture(scope="session")
+def runtime_export(run_dir, tmp_path_factory) -> Path:
+    """The sidecar path of `export_policy` on the suite's tiny run, what the engine runtimes
+    (Python and C++) read: policy.onnx beside it, and 30 steps of test vectors as vectors.json."""
+    from physanim_jax.export.policy import export_policy
+
+    folder = tmp_path_factory.mktemp("engine")
+    _, side = export_policy(run_dir, folder / "policy.onnx", vectors=folder / "vectors.json", vector_steps=30)
+    return side
+

@@ -75,14 +75,9 @@ def runtime_binary(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def exported(run_dir, tmp_path_factory) -> Path:
-    """The sidecar path of `export_policy` on the suite's tiny run (policy.onnx beside it, and
-    30 steps of test vectors as vectors.json)."""
-    from physanim_jax.export.policy import export_policy
-
-    folder = tmp_path_factory.mktemp("engine_cpp")
-    _, side = export_policy(run_dir, folder / "policy.onnx", vectors=folder / "vectors.json", vector_steps=30)
-    return side
+def exported(runtime_export) -> Path:
+    """The suite's tiny run exported with test vectors (`runtime_export`, tests/export/conftest.py)."""
+    return runtime_export
 
 
 def run(binary: Path, *args) -> subprocess.CompletedProcess:

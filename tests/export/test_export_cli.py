@@ -202,6 +202,22 @@ def test_output_must_end_in_onnx(run_dir, tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("steps", ["0", "100000"])
+def test_vector_steps_out_of_range(run_dir, tmp_path, capsys, steps):
+    rc = export(run_dir, "--out", tmp_path / "p.onnx", "--vectors", tmp_path / "v.json", "--vector-steps", steps)
+    assert_failed(capsys, rc, "steps must be an integer in [1, 3600]")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_vectors_beside_the_model(run_dir, tmp_path, capsys):
+    """--vectors writes the test vectors too, for the model it names; the output lists them."""
+    rc = export(run_dir, "--out", tmp_path / "p.onnx", "--vectors", tmp_path / "v.json", "--vector-steps", "3")
+    assert rc == 0 and "test vectors" in capsys.readouterr().out
+    table = json.loads((tmp_path / "v.json").read_text(encoding="utf-8"))
+    side = json.loads((tmp_path / "p.json").read_text(encoding="utf-8"))
+    assert table["model_sha256"] == side["model_sha256"] and len(table["rows"]) == 3
+
+
 @pytest.mark.parametrize("kind", ["missing-folder", "folder-is-a-file"])
 def test_output_folder_unusable(run_dir, tmp_path, capsys, kind):
     if kind == "missing-folder":

@@ -18,9 +18,10 @@ from physanim_jax.cli import main
 STEP = 256  # the shared run's last checkpoint (two iterations of 128 env steps)
 
 # The shared run's config (tests/conftest.py: tiny_config(iterations=2, checkpoint_every=1,
-# eval_starts=2)) as Hydra overrides, two iterations further.
+# eval_starts=2)) as Hydra overrides: resuming it restores the latest checkpoint (where every
+# fault here is found) and has nothing left to train, so nothing is compiled.
 TRAIN = [
-    *tiny_overrides(iterations=4, checkpoint_every=1, eval_starts=2, eval_horizon_seconds=0.5, plot="false"),
+    *tiny_overrides(iterations=2, checkpoint_every=1, eval_starts=2, eval_horizon_seconds=0.5, plot="false"),
     "env.physics_threads=2",
 ]
 
@@ -107,7 +108,7 @@ def test_a_foreign_numbered_folder_is_ignored_with_a_warning(command, trained_ru
     err += out + capfd.readouterr().err + caplog.text  # Hydra logs to stdout; pytest holds the log records
     assert "ignoring 1 numbered folder(s) that are not checkpoints: [999]" in err
     assert (run / "checkpoints" / "999").is_dir()  # the user's folder is left alone
-    if command == "train":
+    if command == "train":  # resumed from the real latest checkpoint, the run already complete
         from physanim_jax.checkpoints import Checkpointer
 
-        assert Checkpointer(run / "checkpoints").latest_step() == 512
+        assert Checkpointer(run / "checkpoints").latest_step() == STEP

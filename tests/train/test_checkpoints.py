@@ -10,7 +10,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from conftest import tiny_config
+from conftest import TINY_PPO, tiny_config
 
 from physanim_jax.checkpoints import CheckpointError, Checkpointer
 from physanim_jax.train.config import TrainConfig, from_dict
@@ -20,6 +20,17 @@ from physanim_jax.train.loop import train
 from physanim_jax.train.metrics import read_metrics
 
 BATCH = tiny_config().ppo.batch_size
+
+
+def perturbed_config(iterations: int = 4, **experiment) -> TrainConfig:
+    """`tiny_config` with training's perturbations and failure-weighted starts on: every resume
+    here then also restores each env's push state, key and model factors and the start
+    sampler's statistics."""
+    from physanim_jax.env.config import FailureStartConfig, PerturbationConfig
+
+    config = tiny_config(iterations=iterations, **experiment)
+    env = dataclasses.replace(config.env, perturbation=PerturbationConfig(), failure_starts=FailureStartConfig(enabled=True))
+    return dataclasses.replace(config, env=env)
 
 
 class Interrupt(Exception):
@@ -33,7 +44,7 @@ def leaves(state) -> list[np.ndarray]:
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     run = tmp_path_factory.mktemp("uninterrupted")
-    return train(tiny_config(iterations=4), run)
+    return train(perturbed_config(iterations=4), run)
 
 
 def assert_resume_equals_uninterrupted(config: TrainConfig, uninterrupted, run_dir: Path):
@@ -64,24 +75,14 @@ def assert_resume_equals_uninterrupted(config: TrainConfig, uninterrupted, run_d
 
 
 def test_resume_equals_uninterrupted(uninterrupted, tmp_path):
-    assert_resume_equals_uninterrupted(tiny_config(iterations=4), uninterrupted, tmp_path)
-
-
-def test_perturbations_and_failure_weighted_starts_resume_exactly(tmp_path):
-    """Training's perturbations (each env's push state, key and model factors) and the start
-    sampler's statistics are part of the training state: saved, restored, continued."""
-    from physanim_jax.env.config import FailureStartConfig, PerturbationConfig
-
-    config = tiny_config(iterations=4)
-    env = dataclasses.replace(config.env, perturbation=PerturbationConfig(), failure_starts=FailureStartConfig(enabled=True))
-    config = dataclasses.replace(config, env=env)
-    uninterrupted = train(config, tmp_path / "uninterrupted")
+    """Exact resume, training's perturbations (each env's push state, key and model factors) and
+    the start sampler's statistics included: saved, restored, continued."""
     stats = uninterrupted.state.start_stats
     assert float(np.sum(stats.visits)) > 0 and float(np.sum(stats.failures)) > 0
-    assert uninterrupted.state.env_state.perturbation.scales.mass.shape[0] == config.ppo.num_envs
-    resumed = assert_resume_equals_uninterrupted(config, uninterrupted, tmp_path / "resumed")
+    assert uninterrupted.state.env_state.perturbation.scales.mass.shape[0] == TINY_PPO.num_envs
+    resumed = assert_resume_equals_uninterrupted(perturbed_config(iterations=4), uninterrupted, tmp_path)
     np.testing.assert_array_equal(np.asarray(resumed.state.start_stats.failures), np.asarray(stats.failures))
-    assert 0 < read_metrics(tmp_path / "resumed")[-1]["starts/max_probability"] <= 1
+    assert 0 < read_metrics(tmp_path)[-1]["starts/max_probability"] <= 1
 
 
 def test_checkpoint_contents_and_keep(uninterrupted):
@@ -90,7 +91,7 @@ def test_checkpoint_contents_and_keep(uninterrupted):
     assert ckpt.all_steps() == [2 * BATCH, 4 * BATCH]
     step, config, character = ckpt.restore_metadata()
     assert step == 4 * BATCH
-    assert from_dict(TrainConfig, config) == tiny_config(iterations=4)
+    assert from_dict(TrainConfig, config) == perturbed_config(iterations=4)
     stored = Character.from_dict(character)
     motions = stored.motions
     env = DReConEnv(stored.ragdoll(from_dict(TrainConfig, config).ragdoll), motions, from_dict(TrainConfig, config).env)
@@ -123,14 +124,14 @@ def test_corrupted_checkpoint_is_a_clear_error(uninterrupted, tmp_path):
     assert files
     for p in files:
         p.write_bytes(b"\0garbage" * 8)
-    config = tiny_config(iterations=6)
+    config = perturbed_config(iterations=6)
     with pytest.raises(CheckpointError, match=str(4 * BATCH)):
         train(config, run)
 
 
 def test_other_config_refuses_to_resume(uninterrupted, tmp_path):
     run = copy_run(uninterrupted.run_dir, tmp_path / "run")
-    config = tiny_config(iterations=6)
+    config = perturbed_config(iterations=6)
     other = dataclasses.replace(config, ppo=dataclasses.replace(config.ppo, policy_hidden=(16, 16)))
     before = (run / "config.json").read_text()
     with pytest.raises(CheckpointError, match=r"ppo\.policy_hidden"):
@@ -149,7 +150,7 @@ def test_incompatible_shapes_are_named(uninterrupted):
 
 def test_existing_checkpoints_without_resume_are_not_overwritten(uninterrupted, tmp_path):
     run = copy_run(uninterrupted.run_dir, tmp_path / "run")
-    config = tiny_config(iterations=4, resume=False)
+    config = perturbed_config(iterations=4, resume=False)
     with pytest.raises(CheckpointError, match="resume is off"):
         train(config, run)
     assert Checkpointer(run / "checkpoints").all_steps() == [2 * BATCH, 4 * BATCH]
@@ -163,7 +164,7 @@ def test_no_checkpoint_is_a_clear_error(tmp_path):
 def test_time_budget_stops_a_run_and_resuming_continues_it(uninterrupted, tmp_path):
     # A budget already spent by the first iteration's setup and compilation: one iteration, then
     # the final checkpoint; resumed with the same budget, nothing is left to do.
-    config = tiny_config(iterations=4, time_budget_minutes=1e-4)
+    config = perturbed_config(iterations=4, time_budget_minutes=1e-4)
     first = train(config, tmp_path)
     assert first.env_steps == BATCH and Checkpointer(tmp_path / "checkpoints").all_steps() == [BATCH]
     spent = Checkpointer(tmp_path / "checkpoints").restore_progress()["train_seconds"]
