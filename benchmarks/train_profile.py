@@ -62,7 +62,7 @@ def profile(env: DReConEnv, cfg: PPOConfig, repeats: int) -> dict:
     bare = jax.jit(lambda p: jax.lax.scan(lambda p, _: (jax.vmap(lambda p, c: physics.step(p, c)[0])(p, ctrl), None), p, None, cfg.unroll_length)[0])
     copy = jax.jit(lambda ts: jax.tree.map(jnp.copy, ts))
     pieces = {
-        "iteration": lambda a: trainer.iterate(a),  # donates: each call gets a fresh copy
+        "iteration": trainer.iterate,  # donates its input: each call gets a fresh copy
         "rollout": trainer.collect,
         "env step": lambda a: env_steps(a.env_state, actions),
         "physics": lambda a: bare(a.env_state.physics),

@@ -121,10 +121,9 @@ class DReConEnv:
 
     @property
     def reset_share(self) -> float:
-        """`AutoReset`'s share of a batch reset at those rows' cost alone. Clip playback's reset
-        reads the reference table: cheaper for every row than gathering the rows that ended
-        (256 envs: 13.3k against 10.8k env-steps/s). The others compute the reference pose's
-        kinematics: gathering pays (motion matching: 9.5k against 8.6k)."""
+        """`AutoReset`'s share of a batch reset at those rows' cost alone: 1 (every row) when the
+        reset reads the reference table, cheaper than gathering the rows that ended; 1/8 when it
+        computes the reference pose's kinematics (the README's benchmarks give both figures)."""
         return 1.0 if self.reference is not None else 1 / 8
 
     @property
@@ -246,7 +245,6 @@ class DReConEnv:
         training's perturbations (`config.perturbation`: random pushes, the episode's friction
         and masses), when on. inputs: the controller's input vector [I] for this step (a
         joystick, `controller.inputs` names them); None: its own random input."""
-        cfg = self.config
         controller = self.controller.step(state.reference, inputs)
         ref_qpos, ref_qvel = self.controller.pose(controller)
         y, _, ctrl = self.servo_controls(state.action, action, ref_qpos, ref_qvel)

@@ -82,7 +82,7 @@ def _list(a) -> list:
     return [float(x) for x in a]
 
 
-def _f32(a) -> list:
+def float32_decimals(a) -> list:
     """float32 values as their shortest decimals that read back as the same float32 (exact after
     a cast to float32; about half the characters of their float64 expansions)."""
     return [float(np.format_float_positional(x, unique=True, trim="-")) for x in np.asarray(a, np.float32).reshape(-1)]
@@ -238,9 +238,9 @@ def reference_clips(library: ClipLibrary, names) -> list[dict]:
             "name": name,
             "cyclic": bool(library.cyclic[c]),
             "num_frames": n,
-            "cycle": _f32(library.cycle[c]),
-            "qpos": [_f32(q) for q in np.asarray(library.qpos[c, :n])],
-            "qvel": [_f32(v) for v in np.asarray(library.qvel[c, :n])],
+            "cycle": float32_decimals(library.cycle[c]),
+            "qpos": [float32_decimals(q) for q in np.asarray(library.qpos[c, :n])],
+            "qvel": [float32_decimals(v) for v in np.asarray(library.qvel[c, :n])],
         })  # fmt: skip
     return clips
 

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from physanim_jax.checkpoints.policy import LoadedPolicy
+from physanim_jax.export.sidecar import float32_decimals
 from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.train.networks import make_policy
 
@@ -34,14 +35,6 @@ TOLERANCE_GROWTH_PER_SECOND = 10.0
 """Each tolerance grows by this factor per second of simulated time."""
 
 
-def _f32(a) -> list:
-    return [float(np.format_float_positional(x, unique=True, trim="-")) for x in np.asarray(a, np.float32).reshape(-1)]
-
-
-def _f64(a) -> list:
-    return [float(x) for x in np.asarray(a, np.float64).reshape(-1)]
-
-
 def check_steps(steps) -> None:
     """Refuse a step count outside [1, MAX_STEPS] with one line."""
     if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
@@ -57,10 +50,10 @@ def record_steps(policy: LoadedPolicy, env, clip: int, start_frame: int, steps: 
 
     def one_step(state, _):
         a = act(state.obs, None)
-        reference = env.controller.step(state.reference, None)
-        ref_qpos, ref_qvel = env.controller.pose(reference)
-        y, targets, ctrl = env.servo_controls(state.action, a, ref_qpos, ref_qvel)
         nxt = env.step(state, a, zero_push)
+        # The reference pose the step moved to, and the servo's inputs the step computed from it.
+        ref_qpos, ref_qvel = env.controller.pose(nxt.reference)
+        y, targets, ctrl = env.servo_controls(state.action, a, ref_qpos, ref_qvel)
         record = {
             "observation": state.obs, "action": a, "smoothed_action": y, "targets": targets, "ctrl": ctrl,
             "reference_qpos": ref_qpos, "reference_qvel": ref_qvel,
@@ -95,7 +88,7 @@ def make_vectors(policy: LoadedPolicy, clip: int = 0, start_frame: int = 0, step
     dt = env.control_dt
 
     def observation(obs):
-        return {row["name"]: _f32(obs[row["start"] : row["start"] + row["size"]]) for row in layout}
+        return {row["name"]: float32_decimals(obs[row["start"] : row["start"] + row["size"]]) for row in layout}
 
     rows = []
     for t in range(steps):
@@ -103,16 +96,16 @@ def make_vectors(policy: LoadedPolicy, clip: int = 0, start_frame: int = 0, step
         rows.append({
             "step": t,
             "observation": observation(r["observation"][t]),
-            "action": _f32(r["action"][t]),
-            "smoothed_action": _f32(r["smoothed_action"][t]),
-            "targets": _f32(r["targets"][t]),
-            "ctrl": _f32(r["ctrl"][t]),
-            "reference_qpos": _f32(r["reference_qpos"][t]),
-            "reference_qvel": _f32(r["reference_qvel"][t]),
-            "qpos_before": _f32(r["first"]["qpos"] if t == 0 else r["qpos"][t - 1]),
-            "qvel_before": _f32(r["first"]["qvel"] if t == 0 else r["qvel"][t - 1]),
-            "qpos_after": _f32(r["qpos"][t]),
-            "qvel_after": _f32(r["qvel"][t]),
+            "action": float32_decimals(r["action"][t]),
+            "smoothed_action": float32_decimals(r["smoothed_action"][t]),
+            "targets": float32_decimals(r["targets"][t]),
+            "ctrl": float32_decimals(r["ctrl"][t]),
+            "reference_qpos": float32_decimals(r["reference_qpos"][t]),
+            "reference_qvel": float32_decimals(r["reference_qvel"][t]),
+            "qpos_before": float32_decimals(r["first"]["qpos"] if t == 0 else r["qpos"][t - 1]),
+            "qvel_before": float32_decimals(r["first"]["qvel"] if t == 0 else r["qvel"][t - 1]),
+            "qpos_after": float32_decimals(r["qpos"][t]),
+            "qvel_after": float32_decimals(r["qvel"][t]),
             "tolerance": {k: v * growth for k, v in TOLERANCE_AT_START.items()},
         })  # fmt: skip
     return {
@@ -125,7 +118,7 @@ def make_vectors(policy: LoadedPolicy, clip: int = 0, start_frame: int = 0, step
         "start_frame": start_frame,
         "steps": steps,
         "control_dt": dt,
-        "initial_action": _f32(r["first"]["initial_action"]),
+        "initial_action": float32_decimals(r["first"]["initial_action"]),
         "tolerance_rule": f"max |port - vector| per quantity at step t within tolerance, which is {TOLERANCE_AT_START} at step 0,"
         f" times {TOLERANCE_GROWTH_PER_SECOND:g} per second of simulated time; observation rows compared per value",
         "what": "per step, in the sidecar's step_order: observation (by layout row, before acting), action (the ONNX"

@@ -10,7 +10,7 @@ import pytest
 from physanim_jax.env import DReConEnv, EnvConfig
 from physanim_jax.env.config import PerturbationConfig
 from physanim_jax.env.perturbations import push_body_probabilities
-from physanim_jax.kinematic.clips import PlaybackState, playback_pose, playback_reset
+from physanim_jax.kinematic.clips import PlaybackState
 
 STEPS = 12
 # Pushes of exactly 0.5 m/s, the first 0.1-0.2 s in: every episode is pushed within a few steps.
