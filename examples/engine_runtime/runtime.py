@@ -90,8 +90,8 @@ class Runtime:
         the trainer does (physics.trainer_state_precision), to follow its trajectories longest."""
         path = Path(sidecar)
         self.side = side = json.loads(path.read_text(encoding="utf-8"))
-        if side.get("format") != "physanim-jax policy" or side.get("version") != 5:
-            raise ValueError(f"{path}: not a version 5 physanim-jax sidecar")
+        if side.get("format") != "physanim-jax policy" or side.get("version") != 6:
+            raise ValueError(f"{path}: not a version 6 physanim-jax sidecar")
         controller = side["reference"]["controller"]["name"]
         if controller != "playback":  # reference.controller: this runtime plays the clips only
             raise ValueError(f"{path}: the policy was trained on the {controller} controller; this runtime plays clips (playback) only")

@@ -298,8 +298,8 @@ class Runtime {
     Field s = side_.top();
     const std::string& path = side_.file;
     if (!s.has("format") || s["format"].v->type != json::Value::String || s["format"].str() != "physanim-jax policy" ||
-        !s.has("version") || s["version"].v->type != json::Value::Number || s["version"].num() != 5)
-      fail(path + ": not a version 5 physanim-jax sidecar");
+        !s.has("version") || s["version"].v->type != json::Value::Number || s["version"].num() != 6)
+      fail(path + ": not a version 6 physanim-jax sidecar");
     // reference.controller: this runtime plays the clips only
     const std::string& controller = s["reference"]["controller"]["name"].str();
     if (controller != "playback")

@@ -150,7 +150,7 @@ ENV_RANGES = {
     "physics_threads": COUNT_OR_ZERO,
     "episode_steps": COUNT,
     **dict.fromkeys(("residual_scale", "max_head_distance", "pushed_head_distance"), POSITIVE),
-    "push_slack_seconds": NON_NEGATIVE,
+    **dict.fromkeys(("push_slack_seconds", "reference_leash"), NON_NEGATIVE),
 }
 """The numbers each `EnvConfig` field takes (`checks.check_fields`; the sections check their own)."""
 
@@ -217,6 +217,14 @@ class EnvConfig:
     push_slack_seconds: float = 2.0
     """Seconds after a push ends during which `pushed_head_distance` applies, time to recover
     and walk back onto the reference; then `max_head_distance` holds again."""
+    reference_leash: float = 0.1
+    """The steered reference characters (the state machine, motion matching: their path is the
+    joystick's, not a clip's) stay within this horizontal distance (m) of the simulated root:
+    after each physics step, a reference farther away moves rigidly along the floor back onto
+    that circle, as a game clamps its animated character to the capsule that carries it. Without
+    it a simulated character walking a little slower than its reference falls behind step by
+    step until the head distance ends the episode (see the README's steering results). 0: off.
+    Clip playback is never leashed: its path is the clip's, tracked as it is."""
     episode_steps: int = 1000
     """Time limit in control steps (a truncation, not a failure)."""
     observed_bodies: tuple[str, ...] = ()

@@ -97,9 +97,12 @@ class DReConEnv:
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
         self.perturbations = Perturbations(config.perturbation, ragdoll, self.control_dt) if config.perturbation.enabled else None
+        """Training's pushes and model randomisation (None: off)."""
         self.slack_steps = int(round(config.push_slack_seconds / self.control_dt))
         """Control steps after a push during which `config.pushed_head_distance` ends episodes."""
-        """Training's pushes and model randomisation (None: off)."""
+        self.leash = config.reference_leash if self.controller.translate is not None else 0.0
+        """How far (m) the reference may be from the simulated root (`EnvConfig.reference_leash`;
+        0: never moved)."""
         self.start_sampler = None
         """The failure-weighted start distribution (`starts.StartSampler`; None: uniform starts)."""
         if config.failure_starts.enabled:
@@ -183,6 +186,8 @@ class DReConEnv:
         unpushed = jnp.asarray(self.slack_steps, jnp.int32)
         shapes = jax.eval_shape(lambda: self._score(ref, ref, controller, jnp.zeros((), jnp.int32), jnp.bool_(True), unpushed)[1])
         metrics = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        if self.leash > 0:
+            metrics = metrics | {"reference/leash_pull": zero}
         perturbation = None
         if self.perturbations is not None:
             key, sub = jax.random.split(key)
@@ -222,6 +227,15 @@ class DReConEnv:
         metrics |= {f"termination/{k}": v.astype(jnp.float32) for k, v in terminated.items()}
         metrics |= {f"truncation/{k}": v.astype(jnp.float32) for k, v in truncated.items()}
         return reward, metrics, any_flag(terminated), any_flag(truncated)
+
+    def _leash(self, controller: Any, ref_qpos: jax.Array, sim_root: jax.Array) -> tuple[Any, jax.Array, jax.Array]:
+        """(controller, ref_qpos, pull): the reference moved along the floor so its root is at
+        most `self.leash` from `sim_root` [2] (the simulated root's world x, y), and how far (m)."""
+        gap = ref_qpos[:2] - sim_root
+        distance = jnp.linalg.norm(gap)
+        pull = jnp.maximum(distance - self.leash, 0.0)
+        shift = -gap * (pull / jnp.maximum(distance, 1e-9))
+        return self.controller.translate(controller, shift), ref_qpos.at[:2].add(shift), pull
 
     def servo_controls(self, previous: jax.Array, action: jax.Array, ref_qpos: jax.Array, ref_qvel: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(y, targets, ctrl) of a step: the smoothed action from the `previous` one, the PD
@@ -263,9 +277,14 @@ class DReConEnv:
         finite = ~self.physics.diverged(physics)
         # A blown-up simulation is scored as zeros and ends; it never leaks NaN into the batch.
         sim = jax.tree.map(lambda a: jnp.where(finite, a, 0.0), features(self.tables, kin))
+        extra = {}
+        if self.leash > 0:  # after the servos' targets, which read the reference's joints alone
+            controller, ref_qpos, pull = self._leash(controller, ref_qpos, jnp.where(finite, kin.qpos[:2], ref_qpos[:2]))
+            extra["reference/leash_pull"] = pull
         ref = self.reference_features(controller, (ref_qpos, ref_qvel))
         step = state.step + 1
         reward, metrics, failed, cut = self._score(sim, ref, controller, step, finite, since_push)
+        metrics = metrics | extra
         if perturbation is not None:
             metrics = metrics | self._perturbation_metrics(perturbation)
         return EnvState(

@@ -26,7 +26,7 @@ from physanim_jax.ragdoll.builder import COLLIDER_SIZES, Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
 from physanim_jax.train.config import PPOConfig
 
-SIDECAR_VERSION = 5
+SIDECAR_VERSION = 6
 """2: the model's SHA-256 and a JSON Schema; the MJCF's timestep is the trained one.
 3: what an engine needs to run the policy closed loop (examples/engine_runtime/runtime.py does):
 the reference motion (`reference`: every clip at the control rate as reference ragdoll qpos and
@@ -391,6 +391,10 @@ def make_sidecar(
                 "inputs": controller.inputs(character.state_machine),
                 "desired_velocity": controller.desired_velocity,
                 "flags": controller.flags,
+                "leash": env.reference_leash if controller.leashed else 0.0,
+                "leash_rule": "after each physics step, when the reference root's world (x, y) is farther than leash (m)"
+                " from the simulated root's, the whole reference character moves along the floor, rigidly, onto that"
+                " circle (toward the simulated root) and plays on from there; 0: never moved",
             },
         },
         "rig": {

@@ -145,6 +145,11 @@ def playback_reset(library: ClipLibrary, key: jax.Array) -> PlaybackState:
     return PlaybackState(clip=clip, frame=frame, offset=jnp.zeros(3, jnp.float32))
 
 
+def translate_playback(state: PlaybackState, shift: jax.Array) -> PlaybackState:
+    """`state` with its root moved along the floor by `shift` [2] (world, m)."""
+    return state._replace(offset=state.offset.at[:2].add(shift))
+
+
 def _compose(a: jax.Array, b: jax.Array) -> jax.Array:
     """SE(2) product a * b of (x, y, yaw) elements."""
     c, s = jnp.cos(a[2]), jnp.sin(a[2])
@@ -197,6 +202,10 @@ class KinematicController(NamedTuple):
       env runs the reference pose's kinematics each step.
     playing: S -> PlaybackState, the clip and frame playing (a blend's destination), for reports
       of what a controller plays (`kinematic.steering`); every controller here has one.
+    translate: (S, shift [2]) -> S, the character moved rigidly along the floor (world, m), every
+      position it holds with it, so it plays on from there: the env's leash
+      (`EnvConfig.reference_leash`) for the steered controllers; None: the path is the clip's own,
+      tracked as it is (clip playback).
     """
 
     reset: Callable[[jax.Array], Any]
@@ -209,6 +218,7 @@ class KinematicController(NamedTuple):
     inputs: tuple[str, ...] = ()
     clip_frame: Callable[[Any], PlaybackState] | None = None
     playing: Callable[[Any], PlaybackState] | None = None
+    translate: Callable[[Any, jax.Array], Any] | None = None
 
 
 def make_clip_playback(library: ClipLibrary) -> KinematicController:

@@ -22,7 +22,9 @@ DEFAULT_STATE_MACHINE = ASSETS / "state_machines" / "deepmimic_locomotion.yaml"
 class ControllerKind:
     """One controller: `make(library, ragdoll, clip_names, state_machine, matching)` builds it;
     `inputs(state_machine)` lists its inputs as {"name", "meaning"} (cheap: nothing is built);
-    `desired_velocity` and `flags` say what the observation's two controller terms hold.
+    `desired_velocity` and `flags` say what the observation's two controller terms hold;
+    `leashed`: its controller has a `translate`, so the env keeps it within
+    `EnvConfig.reference_leash` of the simulated root.
     `state_machine` is the machine's YAML data (`read_state_machine`), None for the others;
     `matching` the `MatchingConfig` (read by motion matching only)."""
 
@@ -32,6 +34,7 @@ class ControllerKind:
     inputs: Callable[[Mapping | None], list[dict]]
     desired_velocity: str
     flags: str
+    leashed: bool
 
 
 def state_machine_path(path: str | os.PathLike) -> str:
@@ -116,6 +119,7 @@ CONTROLLERS = {
             inputs=lambda machine: [],
             desired_velocity="the reference root's world (x, y) velocity: reference qvel[0:2] with the playback offset's rotation applied",
             flags="[0, 0]",
+            leashed=False,
         ),
         ControllerKind(
             name="state_machine",
@@ -124,6 +128,7 @@ CONTROLLERS = {
             inputs=_state_machine_inputs,
             desired_velocity="speed * (cos(h + d), sin(h + d)): the speed and direction inputs, h the reference root's heading",
             flags="the machine's two flag inputs (0 where unassigned)",
+            leashed=True,
         ),
         ControllerKind(
             name="motion_matching",
@@ -132,6 +137,7 @@ CONTROLLERS = {
             inputs=_matching_inputs,
             desired_velocity="speed * (cos(direction), sin(direction)): the joystick's goal velocity, world",
             flags="[0, 0]",
+            leashed=True,
         ),
     )
 }

@@ -50,6 +50,7 @@ from physanim_jax.kinematic.clips import (
     playback_pose,
     playback_reset,
     playback_step,
+    translate_playback,
     yaw_of,
 )
 from physanim_jax.kinematic.config import MatchingConfig
@@ -715,6 +716,15 @@ def _plant_feet(db: MotionDatabase, state: MatchingState) -> MatchingState:
     )
 
 
+def matching_translate(state: MatchingState, shift: jax.Array) -> MatchingState:
+    """`state` moved rigidly along the floor by `shift` [2] (world, m): the clip's root offset,
+    the orientation warp's pivot and the sole points (the offsets and the trajectory are
+    relative: they stay)."""
+    return state._replace(
+        playback=translate_playback(state.playback, shift), pivot=state.pivot + shift, soles=state.soles.at[..., :2].add(shift)
+    )
+
+
 def matching_pose(db: MotionDatabase, state: MatchingState) -> tuple[jax.Array, jax.Array]:
     """The reference ragdoll's (qpos [nq], qvel [nv]): the played pose plus the offsets."""
     return apply_offsets(db, *played_pose(db, state), state.offsets)
@@ -759,4 +769,5 @@ def make_motion_matching(
         flags=lambda state: matching_flags(db, state),
         inputs=INPUTS,
         playing=lambda state: state.playback,
+        translate=matching_translate,
     )

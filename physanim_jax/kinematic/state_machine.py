@@ -40,7 +40,7 @@ import numpy as np
 import yaml
 from flax import struct
 
-from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, _compose, playback_pose
+from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, _compose, playback_pose, translate_playback
 from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import short
 
@@ -819,4 +819,5 @@ def make_state_machine(library: ClipLibrary, machine: StateMachine) -> Kinematic
         flags=lambda state: flags(machine, state),
         inputs=machine.input_names,
         playing=lambda state: state.current,
+        translate=lambda state, shift: state.replace(current=translate_playback(state.current, shift), source=translate_playback(state.source, shift)),
     )

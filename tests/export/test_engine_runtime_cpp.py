@@ -125,7 +125,7 @@ def test_the_cpp_runtime_refuses_what_it_cannot_run_in_one_line(runtime_binary, 
     expected = {
         "model_bytes": "its SHA-256 is not the sidecar's model_sha256",
         "controller": "trained on the motion_matching controller",
-        "version": "not a version 5 physanim-jax sidecar",
+        "version": "not a version 6 physanim-jax sidecar",
         "truncated": "malformed JSON at line",
     }[damage]
     if damage == "model_bytes":

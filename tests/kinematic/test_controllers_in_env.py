@@ -27,8 +27,9 @@ def character():
 
 @pytest.fixture(scope="module")
 def envs(character):
-    """One env per controller, the C engine on one thread."""
-    return {k: DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, kinematic=k)) for k in CONTROLLERS}
+    """One env per controller, the C engine on one thread, the reference unleashed (it moves as
+    its controller says, whatever the ragdoll does)."""
+    return {k: DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, kinematic=k, reference_leash=0.0)) for k in CONTROLLERS}
 
 
 def test_reference_kinematics_equal_the_table(character, envs):
@@ -94,6 +95,37 @@ def test_explicit_inputs_steer_the_reference(envs):
     root = np.asarray(run(jax.random.key(2)))
     moved = root[-1] - root[60]  # the last two seconds
     assert moved[1] > 1.2 and abs(np.degrees(np.arctan2(moved[1], moved[0])) - 90) < 30, moved
+
+
+@pytest.mark.parametrize("kind", ["state_machine", "motion_matching"])
+def test_the_leash_keeps_a_steered_reference_beside_the_simulated_root(character, envs, kind):
+    """Zero actions: the ragdoll falls and the unleashed reference walks away from it; leashed
+    (`EnvConfig.reference_leash`, the default for steered controllers) the reference's root never
+    gets farther than the leash from the simulated root, and the pull is reported."""
+    leashed = DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, kinematic=kind))
+    assert leashed.leash == EnvConfig().reference_leash > 0
+
+    def gaps(env):
+        @jax.jit
+        def run(key):
+            def one(state, _):
+                state = env.step(state, jnp.zeros(env.action_size))
+                gap = env.controller.pose(state.reference)[0][:2] - env.physics.qpos(state.physics)[:2]
+                return state, (jnp.linalg.norm(gap), state.metrics.get("reference/leash_pull", jnp.float32(0)))
+
+            return jax.lax.scan(one, env.reset(key), None, length=90)[1]
+
+        return [np.asarray(a) for a in run(jax.random.key(4))]
+
+    free, _ = gaps(envs[kind])
+    held, pull = gaps(leashed)
+    assert free.max() > 3 * leashed.leash
+    assert held.max() <= leashed.leash + 1e-5 and pull.max() > 0.01
+
+
+def test_clip_playback_is_never_leashed(character):
+    assert DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, reference_leash=0.5)).leash == 0.0
+    assert all(CONTROLLERS[k].leashed == (k != "playback") for k in CONTROLLERS)
 
 
 def test_joystick_files(tmp_path):

@@ -17,6 +17,7 @@ from physanim_jax.kinematic.motion_matching import (
     matching_reset,
     matching_start,
     matching_step,
+    matching_translate,
     search,
 )
 from physanim_jax.ragdoll import build_ragdoll
@@ -275,3 +276,24 @@ def test_searching_only_the_due_rows_decides_as_searching_every_row(setup):
     assert gathered[3].sum() >= 10  # transitions happened
     for a, b in zip(gathered, make_rollout(every, 45, 32)(jax.random.key(11))):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_translated_character_plays_on_translated(setup):
+    """`matching_translate` moves every position the state holds: stepping a moved character is
+    the moved step (the env's leash relies on it), through searches and warps."""
+    ragdoll, library, db = setup
+    shift = jnp.array([0.8, -0.3], jnp.float32)
+
+    @jax.jit
+    def run(key):
+        def one(pair, _):
+            a, b = (matching_step(db, s) for s in pair)
+            return (a, b), (matching_pose(db, a)[0], matching_pose(db, b)[0], a.playback.clip != b.playback.clip)
+
+        state = matching_reset(db, key)
+        return jax.lax.scan(one, (state, matching_translate(state, shift)), None, length=60)[1]
+
+    a, b, differ = jax.tree.map(np.asarray, jax.vmap(run)(jax.random.split(jax.random.key(5), 8)))
+    assert not differ.any()
+    np.testing.assert_allclose(b[..., :2], a[..., :2] + np.asarray(shift), atol=2e-4)
+    np.testing.assert_allclose(b[..., 2:], a[..., 2:], atol=2e-4)
