@@ -33,7 +33,6 @@ import functools
 import gc
 import json
 import multiprocessing
-import os
 import re
 import resource
 import signal
@@ -278,9 +277,7 @@ def _fbx_walk(path: Path, keys: int = 12) -> list:
             elif child[0] == "KeyAttrRefCount":
                 child[1][0] = ("i", np.array([keys], np.int32))
     for n in _fbx_all(nodes):
-        if n[0] == "P" and n[1][0][1] in (b"LocalStop", b"ReferenceStop", b"TimeSpanStop"):
-            n[1][-1] = ("L", stop)
-        elif n[0] in ("LocalTime", "ReferenceTime"):
+        if n[0] == "P" and n[1][0][1] in (b"LocalStop", b"ReferenceStop", b"TimeSpanStop") or n[0] in ("LocalTime", "ReferenceTime"):
             n[1][-1] = ("L", stop)
     return nodes
 
@@ -588,7 +585,7 @@ def _fbx_value(rng, b: bytes) -> tuple[str, bytes]:
         return f"node {name!r} #{i} duplicated", _fbx_binary(nodes, version)
     k = int(rng.integers(len(props)))
     code, old = props[k]
-    pick = lambda options: options[int(rng.integers(len(options)))]  # noqa: E731
+    pick = lambda options: options[int(rng.integers(len(options)))]
     if code in _FBX_ARRAYS:
         if len(old) and rng.random() < 0.7:
             j = int(rng.integers(len(old)))
@@ -1372,7 +1369,7 @@ def _rejection(e: Exception, paths: list[Path]) -> tuple[str, str]:
     from physanim_jax.rig.skeleton import LIMITS
 
     msg = str(e)
-    named = next((p for p in map(str, paths) if msg.startswith(p + " ") or msg.startswith(p + ":")), None)
+    named = next((p for p in map(str, paths) if msg.startswith((p + " ", p + ":"))), None)
     if "\n" in msg or named is None or len(msg) > len(named) + LIMITS.max_message:
         return "failure", f"RigImportError not one bounded line naming the file: {msg[:400]!r}"
     if "MemoryError" in msg:
@@ -1442,9 +1439,9 @@ def preload() -> None:
     importing it again (ufbx alone takes ~0.2 s)."""
     import mujoco  # noqa: F401
 
-    import physanim_jax.ragdoll  # noqa: F401
-    import physanim_jax.rig.fbx  # noqa: F401
-    import physanim_jax.rig.gltf  # noqa: F401
+    import physanim_jax.ragdoll
+    import physanim_jax.rig.fbx
+    import physanim_jax.rig.gltf
     import physanim_jax.rig.usd  # noqa: F401
 
 

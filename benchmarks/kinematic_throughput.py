@@ -19,7 +19,6 @@ zero actions, so episodes end sooner than in training (resets are more frequent)
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +31,6 @@ from physanim_jax.kinematic.config import MatchingConfig
 from physanim_jax.kinematic.motion_matching import build_database, matching_reset, query, search
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
-
 
 
 def main() -> None:

@@ -18,10 +18,9 @@ import argparse
 import dataclasses
 import time
 
-import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
-
 import jax
 
+import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
 from physanim_jax.env.physics import default_backend
 from physanim_jax.train.config import TrainConfig
 from physanim_jax.train.evaluate import make_evaluator, zero_action
@@ -54,9 +53,8 @@ def main() -> None:
     print(f"trained in {minutes:.1f} min ({result.env_steps / (minutes * 60):,.0f} env-steps/s overall, compile included)")
 
     # A fresh env and networks of the same config, to evaluate on identical starts.
-    from physanim_jax.train.loop import load_source, make_env
-
     from physanim_jax.env.config import PerturbationConfig
+    from physanim_jax.train.loop import load_source, make_env
 
     rig, motions = load_source(config)
     # Evaluated without training's pushes and model randomisation, as `physanim evaluate` is.

@@ -21,13 +21,12 @@ import argparse
 import json
 import time
 
-import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 import yaml
 
+import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
 from physanim_jax.assets import DEEPMIMIC_HUMANOID, LOCOMOTION_CLIPS, deepmimic_motion
 from physanim_jax.kinematic import steering
 from physanim_jax.train.config import TrainConfig, from_dict, to_dict

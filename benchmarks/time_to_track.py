@@ -23,12 +23,19 @@ import json
 import time
 from pathlib import Path
 
-import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
-
 import yaml
 
+import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
 from physanim_jax.train.config import TrainConfig, from_dict, to_dict
-from physanim_jax.train.evaluate import EvalConfig, flat_metrics, format_table, make_tracking_evaluator, parse_pushes, policy_actor, zero_actor
+from physanim_jax.train.evaluate import (
+    EvalConfig,
+    flat_metrics,
+    format_table,
+    make_tracking_evaluator,
+    parse_pushes,
+    policy_actor,
+    zero_actor,
+)
 from physanim_jax.train.loop import load_source, make_env, train
 from physanim_jax.train.networks import make_networks
 

@@ -12,7 +12,7 @@ Each run writes into runs/<experiment.name>/<overrides>/ (so the same command re
 import sys
 
 import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
-from physanim_jax.train.app import main
+from physanim_jax.app import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -15,7 +15,7 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-from physanim_jax.checkpoints.store import CheckpointError
+from physanim_jax.errors import CheckpointError
 from physanim_jax.ragdoll.builder import Ragdoll, build_ragdoll
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.rig.serialize import motion_from_dict, motion_to_dict, rig_from_dict, rig_to_dict

@@ -20,7 +20,7 @@ def _ragdoll_config(
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    from physanim_jax.train.app import schema
+    from physanim_jax.app import schema
     from physanim_jax.train.config import TrainConfig, check_key, from_dict
 
     for item in overrides:
@@ -38,9 +38,9 @@ def _ragdoll_config(
 
 
 def _ragdoll(args: argparse.Namespace) -> int:
+    from physanim_jax.env.report import format_report
     from physanim_jax.io import atomic_write_text, refuse_existing
     from physanim_jax.ragdoll import build_ragdoll
-    from physanim_jax.ragdoll.report import format_report
     from physanim_jax.train.loop import load_source_symmetry
 
     files = [a for a in args.items if "=" not in a]
@@ -63,7 +63,7 @@ def _reference(args: argparse.Namespace) -> int:
     import json
 
     from physanim_jax.io import atomic_write_text, refuse_existing, strict_json
-    from physanim_jax.retarget.preview import check_preview, preview, write_preview
+    from physanim_jax.play.preview import check_preview, preview, write_preview
     from physanim_jax.train.loop import load_source, make_env
 
     files = [a for a in args.items if "=" not in a]
@@ -107,8 +107,8 @@ def _export(args: argparse.Namespace) -> int:
 def _played(args: argparse.Namespace):
     """`play`'s result for the checkpoint, clip and span the command line names (`default_duration`:
     a cyclic clip plays several loops unless --duration or a joystick script says otherwise)."""
-    from physanim_jax.checkpoints.policy import load_policy
-    from physanim_jax.retarget.play import default_duration, load_motions_for, play
+    from physanim_jax.play.rollout import default_duration, load_motions_for, play
+    from physanim_jax.train.policy import load_policy
 
     policy = load_policy(args.checkpoint, args.step)
     motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
@@ -127,7 +127,7 @@ def _status(text: str) -> None:
 
 def _play(args: argparse.Namespace) -> int:
     from physanim_jax.io import refuse_existing
-    from physanim_jax.retarget.write import check_output, result_paths, write_result
+    from physanim_jax.play.write import check_output, result_paths, write_result
 
     check_output(args.out)
     refuse_existing(result_paths(args.out), args.force)
@@ -150,7 +150,7 @@ def _play(args: argparse.Namespace) -> int:
 
 def _render(args: argparse.Namespace) -> int:
     from physanim_jax.io import refuse_existing
-    from physanim_jax.retarget.render import check_video, render_frames, write_video
+    from physanim_jax.play.render import check_video, render_frames, write_video
 
     check_video(args.out)
     refuse_existing([args.out], args.force)
@@ -162,7 +162,7 @@ def _render(args: argparse.Namespace) -> int:
 
 def _view(args: argparse.Namespace) -> int:
     from physanim_jax.io import refuse_existing
-    from physanim_jax.retarget.view import check_html, write_view
+    from physanim_jax.play.view import check_html, write_view
 
     check_html(args.out)
     refuse_existing([args.out], args.force)
@@ -173,11 +173,18 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from physanim_jax.checkpoints.policy import load_policy
     from physanim_jax.io import atomic_write_text, refuse_existing, strict_json
-    from physanim_jax.retarget.play import load_motions_for
-    from physanim_jax.train.evaluate import EvalConfig, format_table, make_tracking_evaluator, parse_pushes, policy_actor, zero_actor
+    from physanim_jax.play.rollout import load_motions_for
+    from physanim_jax.train.evaluate import (
+        EvalConfig,
+        format_table,
+        make_tracking_evaluator,
+        parse_pushes,
+        policy_actor,
+        zero_actor,
+    )
     from physanim_jax.train.metrics import EngineLog
+    from physanim_jax.train.policy import load_policy
 
     refuse_existing([args.out], args.force)
     config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=parse_pushes(args.push))
@@ -419,7 +426,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["train"]:
         # Hydra parses its own command line (overrides, -m, --help, --cfg job).
-        from physanim_jax.train.app import main as train_main
+        from physanim_jax.app import main as train_main
 
         return train_main(argv[1:])
     parser = make_parser()
@@ -437,10 +444,11 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except Exception as e:
         # Imported here, not above: `physanim --help` and a refused flag never start JAX.
-        from physanim_jax.checkpoints import CheckpointError, quiet_teardown
-        from physanim_jax.rig import RigImportError
+        from physanim_jax.checkpoints import quiet_teardown
 
-        if not isinstance(e, (RigImportError, CheckpointError, OSError, ValueError, RuntimeError)):
+        # Bad input is a `PhysanimError` (a ValueError) or the OS's refusal; JAX's and MuJoCo's
+        # own refusals are RuntimeErrors. Anything else is a bug: its traceback is shown.
+        if not isinstance(e, (OSError, ValueError, RuntimeError)):
             raise
         quiet_teardown()
         print(f"physanim {args.command}: error: {e}", file=sys.stderr)

@@ -9,7 +9,8 @@ import math
 import os
 import stat
 import tempfile
-from typing import IO, Iterable, Iterator
+from collections.abc import Iterable, Iterator
+from typing import IO
 
 
 @contextlib.contextmanager

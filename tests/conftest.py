@@ -10,8 +10,8 @@ from pathlib import Path
 # Set before JAX starts its backend; child processes (the CLI tests) inherit it.
 os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
 
-import jax  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import pytest
 
 import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX's backend starts)
 

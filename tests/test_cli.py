@@ -5,10 +5,9 @@ import sys
 
 import mujoco
 import pytest
-
-from physanim_jax.cli import main
 from shared_data import DATA
 
+from physanim_jax.cli import main
 
 
 def test_ragdoll_default_character_report_and_mjcf(tmp_path, capsys):

@@ -34,25 +34,12 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 
+from physanim_jax.errors import CheckpointError
+
 ITEMS = ("state", "config", "character", "progress", "checksum")
 REQUIRED_FILES = ("state/_METADATA", "state/manifest.ocdbt", "config/metadata", "character/metadata")
 """What a step folder must hold to be a checkpoint: looked for before orbax opens it (orbax's
 failures on missing files arrive as tracebacks from its event loop at exit)."""
-MAX_PROBLEM_CHARS = 300
-"""An error's problem text is cut to this (one terminal line, whatever orbax or TensorStore said)."""
-
-
-class CheckpointError(Exception):
-    """A checkpoint that cannot be read, or does not fit the run restoring it: one line, naming
-    the folder or file."""
-
-    def __init__(self, path: str | os.PathLike, problem: str):
-        problem = " ".join(str(problem).split())
-        if len(problem) > MAX_PROBLEM_CHARS:
-            problem = problem[: MAX_PROBLEM_CHARS - 3] + "..."
-        super().__init__(f"{path}: {problem}")
-        self.path = str(path)
-        self.problem = problem
 
 
 def _digest_arrays(flat: dict[str, Any]) -> str:

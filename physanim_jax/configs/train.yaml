@@ -19,7 +19,7 @@ hydra:
   run:
     # The same command resumes the same run (set experiment.resume=false to refuse); the folder's
     # name is the overrides with paths as file stems, one level deep, shortened past 120 characters;
-    # runs/<name>/latest links the last one started (train/app.py: run_name, claim_run_folder).
+    # runs/<name>/latest links the last one started (physanim_jax/app.py: run_name, claim_run_folder).
     dir: runs/${experiment.name}/${run_name:${hydra:job.override_dirname},runs/${experiment.name}}
   sweep:
     dir: runs/${experiment.name}/multirun

@@ -4,43 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 
-from physanim_jax.checks import COUNT, COUNT_OR_ZERO, FINITE, MAX_SECONDS, NON_NEGATIVE, POSITIVE, SECONDS, Range, check_fields
+from physanim_jax.checks import COUNT, COUNT_OR_ZERO, MAX_SECONDS, NON_NEGATIVE, POSITIVE, SECONDS, Range, check_fields
+from physanim_jax.env.motors import MOTORS
+from physanim_jax.env.observations import OBSERVATIONS
+from physanim_jax.env.physics import PHYSICS_BACKENDS
+from physanim_jax.env.rewards import REWARDS, RewardConfig
+from physanim_jax.env.termination import TERMINATIONS
 from physanim_jax.kinematic.config import MatchingConfig
-
-
-REWARD_RANGES = {
-    **dict.fromkeys(("pos_scale", "vel_scale", "local_scale", "com_scale", "drift_scale", "drift_weight"), NON_NEGATIVE),
-    **dict.fromkeys(("fall_offset", "fall_slope"), FINITE),
-}
-"""The numbers each `RewardConfig` field takes (`checks.check_fields`)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class RewardConfig:
-    """DReCon's reward constants: r = E_fall * (r_pos + r_vel + r_local + r_com + w r_drift)."""
-
-    pos_scale: float = 7.37
-    """r_pos = exp(-pos_scale / N_c * sum of squared point distances), N_c colliders, 6 points each."""
-    vel_scale: float = 1.0 / 6.0
-    """r_vel = exp(-vel_scale / N_c * sum of squared point-velocity differences) (1 / (6 N_c))."""
-    local_scale: float = 6.5
-    """r_local = exp(-local_scale / N_j * sum of squared local rotation angles), N_j non-root joints."""
-    com_scale: float = 1.0
-    """r_com = exp(-com_scale * |COM velocity difference|^2)."""
-    drift_scale: float = 20.0
-    """r_drift = exp(-drift_scale * |horizontal world COM distance|^2): 0.93 at 6 cm, 0.17 at 30 cm."""
-    drift_weight: float = 1.0
-    """w: DReCon's four terms compare each character in its own frame, so nothing rewards staying
-    where the reference is, and the world error is mostly drift (CMU walk, 120 min: 6.2 of 8.8 cm
-    mean position error). 0 gives the paper's reward."""
-    fall_offset: float = 1.3
-    """E_fall = clamp(fall_offset - fall_slope * d_head^2, 0, 1)."""
-    fall_slope: float = 1.4
-    """See `fall_offset`."""
-
-    def __post_init__(self):
-        check_fields(self, "env.reward_config", REWARD_RANGES)
-
+from physanim_jax.kinematic.controllers import CONTROLLERS
 
 PERTURBATION_RANGES = {
     # Finite: a push every inf seconds or of inf m/s would turn into NaN physics, not an error.
@@ -141,10 +112,6 @@ class FailureStartConfig:
             )
 
 
-PHYSICS_BACKENDS = ("auto", "mujoco", "mjx")
-"""The names `EnvConfig.physics` takes; `physics.make_physics` builds each one."""
-
-
 ENV_RANGES = {
     "substeps": Range(1, 1000, integer=True),
     "physics_threads": COUNT_OR_ZERO,
@@ -236,16 +203,9 @@ class EnvConfig:
     """Episode starts weighted by where the policy fails (`FailureStartConfig`; off by default)."""
 
     def __post_init__(self):
-        # The registries (name -> function) import this module, for RewardConfig: imported here,
-        # when a config is checked, their keys stay the one list of names (no copy to drift).
-        from physanim_jax.env.motors import MOTORS
-        from physanim_jax.env.observations import OBSERVATIONS
-        from physanim_jax.env.rewards import REWARDS
-        from physanim_jax.env.termination import TERMINATIONS
-        from physanim_jax.kinematic.controllers import CONTROLLERS
-
+        # Each choice is checked against its registry's keys: the one list of names.
         for name, choices in (
-            ("physics", PHYSICS_BACKENDS),
+            ("physics", ("auto", *PHYSICS_BACKENDS)),
             ("reward", REWARDS),
             ("termination", TERMINATIONS),
             ("observation", OBSERVATIONS),

@@ -37,6 +37,7 @@ from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
 
+
 class EnvState(State):
     """One environment's state: `base.State`'s fields, whose metrics are `reward/<term>`,
     `termination/<flag>` and `truncation/<flag>`, and physics: the backend's state (an

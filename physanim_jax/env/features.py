@@ -18,9 +18,9 @@ import numpy as np
 from flax import struct
 
 from physanim_jax.env.physics import Kinematics
+from physanim_jax.geometry import quat
 from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
 from physanim_jax.ragdoll.builder import Collider, Ragdoll
-from physanim_jax.rig import quat
 
 
 class BodyTables(struct.PyTreeNode):

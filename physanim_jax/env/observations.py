@@ -27,7 +27,6 @@ import jax
 import jax.numpy as jnp
 
 from physanim_jax.env.features import BodyTables, Features, to_character_frame
-from physanim_jax.ragdoll.builder import Ragdoll
 
 
 class Inputs(NamedTuple):

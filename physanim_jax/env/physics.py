@@ -49,8 +49,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from physanim_jax.env.config import PHYSICS_BACKENDS
-
 if TYPE_CHECKING:
     from mujoco import mjx
 
@@ -325,12 +323,16 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
     )
 
 
+PHYSICS_BACKENDS = {
+    "mujoco": make_mujoco_physics,
+    "mjx": lambda model, substeps, nthread: make_mjx_physics(model, substeps),
+}
+"""The physics backends by name (`EnvConfig.physics` also takes "auto": `default_backend()`)."""
+
+
 def make_physics(name: str, model: mujoco.MjModel, substeps: int, nthread: int | None = None) -> Physics:
-    """The backend called `name`: "mjx", "mujoco", or "auto" (`default_backend()`)."""
-    if name == "auto":
-        name = default_backend()
-    if name == "mjx":
-        return make_mjx_physics(model, substeps)
-    if name == "mujoco":
-        return make_mujoco_physics(model, substeps, nthread)
-    raise ValueError(f"unknown physics backend {name!r}; available: {list(PHYSICS_BACKENDS)}")
+    """The backend called `name` (`PHYSICS_BACKENDS`), or "auto" (`default_backend()`)."""
+    name = default_backend() if name == "auto" else name
+    if name not in PHYSICS_BACKENDS:
+        raise ValueError(f"unknown physics backend {name!r}; available: {['auto', *PHYSICS_BACKENDS]}")
+    return PHYSICS_BACKENDS[name](model, substeps, nthread)

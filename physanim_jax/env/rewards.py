@@ -2,11 +2,46 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
-from physanim_jax.env.config import RewardConfig
+from physanim_jax.checks import FINITE, NON_NEGATIVE, check_fields
 from physanim_jax.env.features import Features, to_character_frame
+
+REWARD_RANGES = {
+    **dict.fromkeys(("pos_scale", "vel_scale", "local_scale", "com_scale", "drift_scale", "drift_weight"), NON_NEGATIVE),
+    **dict.fromkeys(("fall_offset", "fall_slope"), FINITE),
+}
+"""The numbers each `RewardConfig` field takes (`checks.check_fields`)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    """DReCon's reward constants: r = E_fall * (r_pos + r_vel + r_local + r_com + w r_drift)."""
+
+    pos_scale: float = 7.37
+    """r_pos = exp(-pos_scale / N_c * sum of squared point distances), N_c colliders, 6 points each."""
+    vel_scale: float = 1.0 / 6.0
+    """r_vel = exp(-vel_scale / N_c * sum of squared point-velocity differences) (1 / (6 N_c))."""
+    local_scale: float = 6.5
+    """r_local = exp(-local_scale / N_j * sum of squared local rotation angles), N_j non-root joints."""
+    com_scale: float = 1.0
+    """r_com = exp(-com_scale * |COM velocity difference|^2)."""
+    drift_scale: float = 20.0
+    """r_drift = exp(-drift_scale * |horizontal world COM distance|^2): 0.93 at 6 cm, 0.17 at 30 cm."""
+    drift_weight: float = 1.0
+    """w: DReCon's four terms compare each character in its own frame, so nothing rewards staying
+    where the reference is, and the world error is mostly drift (CMU walk, 120 min: 6.2 of 8.8 cm
+    mean position error). 0 gives the paper's reward."""
+    fall_offset: float = 1.3
+    """E_fall = clamp(fall_offset - fall_slope * d_head^2, 0, 1)."""
+    fall_slope: float = 1.4
+    """See `fall_offset`."""
+
+    def __post_init__(self):
+        check_fields(self, "env.reward_config", REWARD_RANGES)
 
 
 def rotation_angle(rel: jax.Array) -> jax.Array:

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import onnx
 
-from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.export.onnx_policy import policy_to_onnx
 from physanim_jax.export.sidecar import make_sidecar, onnx_metadata
 from physanim_jax.export.vectors import check_steps, make_vectors
 from physanim_jax.io import atomic_path
+from physanim_jax.train.policy import load_policy
 
 
 def export_policy(

@@ -16,10 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from physanim_jax.checkpoints.policy import LoadedPolicy
 from physanim_jax.export.sidecar import float32_decimals
 from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.train.networks import make_policy
+from physanim_jax.train.policy import LoadedPolicy
 
 VECTORS_VERSION = 1
 SCHEMA = Path(__file__).with_name("vectors.schema.json")

@@ -21,9 +21,9 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from physanim_jax.geometry import planar, quat
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import motion_to_qpos
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion, resample
 
 
@@ -57,17 +57,11 @@ class PlaybackState(NamedTuple):
     offset: jax.Array
 
 
-def yaw_of(q: np.ndarray) -> np.ndarray:
-    """Heading about world Z of (w, x, y, z) quaternions [..., 4]."""
-    w, x, y, z = (q[..., i] for i in range(4))
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _cycle(qpos: np.ndarray) -> np.ndarray:
     """The SE(2) element (x, y, yaw) that carries the first root pose onto the last, as
     `playback_pose` applies an offset (about the world origin): turn by the heading change,
     then move by what remains, so a loop continues exactly where the clip ended."""
-    dyaw = quat.wrap_angle(yaw_of(qpos[-1, 3:7]) - yaw_of(qpos[0, 3:7]))
+    dyaw = planar.wrap(quat.yaw(qpos[-1, 3:7]) - quat.yaw(qpos[0, 3:7]))
     c, s = np.cos(dyaw), np.sin(dyaw)
     p0, p1 = qpos[0, :2], qpos[-1, :2]
     return np.array([p1[0] - (c * p0[0] - s * p0[1]), p1[1] - (s * p0[0] + c * p0[1]), dyaw])
@@ -150,18 +144,12 @@ def translate_playback(state: PlaybackState, shift: jax.Array) -> PlaybackState:
     return state._replace(offset=state.offset.at[:2].add(shift))
 
 
-def _compose(a: jax.Array, b: jax.Array) -> jax.Array:
-    """SE(2) product a * b of (x, y, yaw) elements."""
-    c, s = jnp.cos(a[2]), jnp.sin(a[2])
-    return jnp.stack([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
-
-
 def playback_step(library: ClipLibrary, state: PlaybackState) -> PlaybackState:
     """One control step on: cyclic clips wrap with their root carried forward, others hold their last frame."""
     nxt = state.frame + 1
     wrap = library.cyclic[state.clip] & (nxt >= library.num_frames[state.clip] - 1)
     frame = jnp.where(wrap, 0, jnp.minimum(nxt, library.num_frames[state.clip] - 1))
-    offset = jnp.where(wrap, _compose(state.offset, library.cycle[state.clip]), state.offset)
+    offset = jnp.where(wrap, planar.compose(state.offset, library.cycle[state.clip]), state.offset)
     return PlaybackState(clip=state.clip, frame=frame, offset=offset)
 
 

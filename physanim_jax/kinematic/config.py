@@ -14,7 +14,7 @@ MATCHING_RANGES = {
             "trajectory_direction_weight", "exclude_window", "end_margin", "continuing_bias", "command_tolerance",
         ),
         NON_NEGATIVE,
-    ),  # fmt: skip
+    ),
     # Times: a halflife or window of 0 divides by zero, and inf never ends.
     **dict.fromkeys(
         (
@@ -22,7 +22,7 @@ MATCHING_RANGES = {
             "trajectory_halflife", "command_interval",
         ),
         SECONDS,
-    ),  # fmt: skip
+    ),
     "speed_range": Range(0, 100, open_low=True, unit="m/s"),
     "batch_search_share": Range(0, 1, open_low=True),
 }

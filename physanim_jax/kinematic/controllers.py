@@ -54,7 +54,7 @@ def read_state_machine(path: str | os.PathLike) -> dict:
     try:  # checkpoints and sidecars store it as JSON
         return json.loads(json.dumps(data))
     except (TypeError, ValueError) as e:
-        raise StateMachineError(f"{source}: holds a value JSON cannot store ({e})") from None
+        raise StateMachineError(source, f"holds a value JSON cannot store ({e})") from None
 
 
 def state_machine_of(config) -> dict | None:

@@ -23,8 +23,8 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll.builder import Ragdoll
-from physanim_jax.rig import quat
 
 PLANTED_HEIGHT = 0.01
 """m: a foot is planted where its lowest point stays this close to the floor for three frames.

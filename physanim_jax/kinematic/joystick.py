@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from physanim_jax.checks import MAX_SECONDS
+from physanim_jax.errors import PhysanimError
+from physanim_jax.geometry import planar
 
 LN2 = 0.6931471805599453
 
@@ -59,11 +61,6 @@ def damping(halflife: float) -> float:
     return 2.0 * LN2 / halflife
 
 
-def wrap(a: jax.Array) -> jax.Array:
-    """Angles into [-pi, pi)."""
-    return jnp.mod(a + jnp.pi, 2.0 * jnp.pi) - jnp.pi
-
-
 def goal(cmd: Command, heading: jax.Array, facing: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(goal velocity [2] world, goal facing []) of a command for a character heading `heading`;
     the goal facing is along the goal velocity, or the current `facing` when the stick is idle."""
@@ -87,7 +84,7 @@ def spring_angle(angle, angular_velocity, goal_angle, halflife: float, t):
     """Critically damped angle spring after `t` seconds: (angle, angular velocity); the goal is
     reached the short way round."""
     y = damping(halflife)
-    j0 = wrap(angle - goal_angle)
+    j0 = planar.wrap(angle - goal_angle)
     j1 = angular_velocity + j0 * y
     e = jnp.exp(-y * t)
     return goal_angle + e * (j0 + j1 * t), e * (angular_velocity - j1 * y * t)
@@ -114,7 +111,7 @@ def trajectory_step(traj: Trajectory, goal_velocity, goal_facing, halflife: floa
     own root says where it is)."""
     _, velocity, acceleration = spring_velocity(traj.velocity, traj.acceleration, goal_velocity, halflife, dt)
     facing, angular_velocity = spring_angle(traj.facing, traj.angular_velocity, goal_facing, halflife, dt)
-    return Trajectory(velocity, acceleration, wrap(facing), angular_velocity)
+    return Trajectory(velocity, acceleration, planar.wrap(facing), angular_velocity)
 
 
 def predict(traj: Trajectory, goal_velocity, goal_facing, halflife: float, times: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -144,7 +141,7 @@ def random_command(key: jax.Array, speeds: Sequence[tuple[float, float]]) -> Com
 # Scripted input (play and evaluation), host side
 
 
-class JoystickError(ValueError):
+class JoystickError(PhysanimError):
     """A joystick script that cannot be read; the message is one line naming the file."""
 
 
@@ -208,7 +205,7 @@ def load_joystick(path: str | os.PathLike, names: Sequence[str]) -> JoystickScri
     source = os.fspath(path)
     names = tuple(names)
     if not names:
-        raise JoystickError(f"{source}: this run's kinematic controller takes no joystick input (env.kinematic=playback)")
+        raise JoystickError(source, "this run's kinematic controller takes no joystick input (env.kinematic=playback)")
     try:
         rows = _script_rows(source)
         if not rows:
@@ -234,5 +231,5 @@ def load_joystick(path: str | os.PathLike, names: Sequence[str]) -> JoystickScri
             times.append(t)
             values.append(current)
     except (OSError, ValueError, TypeError, json.JSONDecodeError) as e:
-        raise JoystickError(f"{source}: {' '.join(str(e).split())}") from None
+        raise JoystickError(source, e) from None
     return JoystickScript(names, np.asarray(times), np.stack(values))

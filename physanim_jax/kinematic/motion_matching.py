@@ -43,6 +43,7 @@ import numpy as np
 from flax import struct
 
 from physanim_jax.batching import where_due
+from physanim_jax.geometry import planar, quat
 from physanim_jax.kinematic.clips import (
     ClipLibrary,
     KinematicController,
@@ -51,13 +52,21 @@ from physanim_jax.kinematic.clips import (
     playback_reset,
     playback_step,
     translate_playback,
-    yaw_of,
 )
 from physanim_jax.kinematic.config import MatchingConfig
 from physanim_jax.kinematic.feet import STANCE_HEIGHT, Soles, make_soles, planted_slip, planted_table, sole_points
-from physanim_jax.kinematic.joystick import Command, Trajectory, command, decay, fade, goal, predict, random_command, trajectory_step, wrap
+from physanim_jax.kinematic.joystick import (
+    Command,
+    Trajectory,
+    command,
+    decay,
+    fade,
+    goal,
+    predict,
+    random_command,
+    trajectory_step,
+)
 from physanim_jax.ragdoll.builder import Ragdoll
-from physanim_jax.rig import quat
 
 __all__ = ["MatchingConfig", "MatchingState", "MotionDatabase", "build_database", "make_motion_matching"]
 
@@ -118,7 +127,7 @@ class MotionDatabase(struct.PyTreeNode):
     @property
     def trajectory_start(self) -> int:
         """Index of the first trajectory feature: the features before it describe the pose."""
-        return dict((n, a) for n, a, _ in self.groups)["trajectory_position"]
+        return {n: a for n, a, _ in self.groups}["trajectory_position"]
 
     @property
     def warps_rate(self) -> bool:
@@ -218,19 +227,6 @@ MIN_CLIP_SPEED = 0.3
 """m/s: a clip (or frame) slower than this stands rather than moves; rate warping leaves it at its own rate."""
 
 
-def _se2_compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a * b of (x, y, yaw) elements [..., 3]."""
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
-    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
-    return np.stack([x, y, a[..., 2] + b[..., 2]], -1)
-
-
-def _se2_inverse(a: np.ndarray) -> np.ndarray:
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack([-(c * a[..., 0] + s * a[..., 1]), s * a[..., 0] - c * a[..., 1], -a[..., 2]], -1)
-
-
 def _root_track(raw: np.ndarray, cyclic: bool, cycle: np.ndarray, first: int, last: int) -> np.ndarray:
     """Root (x, y, yaw) [last - first + 1, 3] at frames first..last of a clip with frames `raw`
     [n, 3]: a cyclic clip loops as playback does (frame m P + r is cycle^m * raw[r]); others
@@ -242,11 +238,11 @@ def _root_track(raw: np.ndarray, cyclic: bool, cycle: np.ndarray, first: int, la
             out.append(raw[min(max(k, 0), n - 1)])
             continue
         m, r = divmod(k, n - 1)
-        step = cycle if m >= 0 else _se2_inverse(cycle)
+        step = cycle if m >= 0 else planar.inverse(cycle)
         g = np.zeros(3)
         for _ in range(abs(m)):
-            g = _se2_compose(g, step)
-        out.append(_se2_compose(g, raw[r]))
+            g = planar.compose(g, step)
+        out.append(planar.compose(g, raw[r]))
     track = np.array(out)
     track[:, 2] = np.unwrap(track[:, 2])
     return track
@@ -298,7 +294,7 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
     for c in range(num_clips):
         n, cyclic = int(num_frames[c]), bool(cyclic_all[c])
         q, v = qpos_all[c, :n], qvel_all[c, :n]
-        root = np.stack([q[:, 0], q[:, 1], np.unwrap(yaw_of(q[:, 3:7]))], -1)
+        root = np.stack([q[:, 0], q[:, 1], np.unwrap(quat.yaw(q[:, 3:7]))], -1)
         track = _root_track(root, cyclic, cycles[c], -half, n + max(horizons) + half)
         kernel = np.full(2 * half + 1, 1.0 / (2 * half + 1))
         smooth = np.stack([np.convolve(track[:, i], kernel, "valid") for i in range(3)], -1)  # frames 0..n+max(h)
@@ -392,20 +388,9 @@ def build_database(library: ClipLibrary, ragdoll: Ragdoll, config: MatchingConfi
 # Device side: search.
 
 
-def _compose(a: jax.Array, b: jax.Array) -> jax.Array:
-    """SE(2) product a * b of (x, y, yaw) elements [3]."""
-    c, s = jnp.cos(a[2]), jnp.sin(a[2])
-    return jnp.stack([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
-
-
-def _inverse(a: jax.Array) -> jax.Array:
-    c, s = jnp.cos(a[2]), jnp.sin(a[2])
-    return jnp.stack([-(c * a[0] + s * a[1]), s * a[0] - c * a[1], -a[2]])
-
-
 def character_frame(db: MotionDatabase, playback: PlaybackState) -> jax.Array:
     """The character frame (x, y, heading) [3] in the world at a playback state."""
-    return _compose(playback.offset, db.frame[playback.clip, playback.frame])
+    return planar.compose(playback.offset, db.frame[playback.clip, playback.frame])
 
 
 def query(db: MotionDatabase, state: MatchingState) -> jax.Array:
@@ -477,25 +462,9 @@ def search(
 # Device side: inertialization.
 
 
-def _quat_exp(r: jax.Array) -> jax.Array:
-    """Unit quaternion of a rotation vector [3]."""
-    angle = jnp.linalg.norm(r)
-    safe = jnp.where(angle < 1e-8, 1.0, angle)
-    s = jnp.where(angle < 1e-8, 0.5, jnp.sin(0.5 * safe) / safe)
-    return jnp.concatenate([jnp.cos(0.5 * angle)[None], s * r])
-
-
-def _quat_log(q: jax.Array) -> jax.Array:
-    """Rotation vector [3] of a unit quaternion, the short way round."""
-    q = jnp.where(q[0] < 0.0, -q, q)
-    s = jnp.linalg.norm(q[1:])
-    safe = jnp.where(s < 1e-8, 1.0, s)
-    return jnp.where(s < 1e-8, 2.0 * q[1:], q[1:] * (2.0 * jnp.arctan2(s, q[0]) / safe))
-
-
 def apply_offsets(db: MotionDatabase, qpos: jax.Array, qvel: jax.Array, offsets: PoseOffsets) -> tuple[jax.Array, jax.Array]:
     """A pose (qpos [nq], qvel [nv]) with inertialization offsets added."""
-    rot = quat.mul(_quat_exp(offsets.x[3:6]), qpos[3:7])
+    rot = quat.mul(quat.exp(offsets.x[3:6]), qpos[3:7])
     angular = quat.rotate(qpos[3:7], qvel[3:6]) + offsets.v[3:6]  # MuJoCo's root angular velocity is local
     qpos = qpos.at[:3].add(offsets.x[:3]).at[3:7].set(rot).at[db.qpos_adr].add(offsets.x[6:])
     qvel = qvel.at[:3].add(offsets.v[:3]).at[3:6].set(quat.rotate(quat.conj(rot), angular)).at[db.dof_adr].add(offsets.v[6:])
@@ -505,7 +474,7 @@ def apply_offsets(db: MotionDatabase, qpos: jax.Array, qvel: jax.Array, offsets:
 def pose_difference(db: MotionDatabase, src: tuple[jax.Array, jax.Array], dst: tuple[jax.Array, jax.Array]) -> PoseOffsets:
     """The offsets that take pose `dst` to pose `src` (each (qpos, qvel)): apply_offsets(dst, d) == src."""
     (sq, sv), (dq, dv) = src, dst
-    x = jnp.concatenate([sq[:3] - dq[:3], _quat_log(quat.mul(sq[3:7], quat.conj(dq[3:7]))), sq[db.qpos_adr] - dq[db.qpos_adr]])
+    x = jnp.concatenate([sq[:3] - dq[:3], quat.log(quat.mul(sq[3:7], quat.conj(dq[3:7]))), sq[db.qpos_adr] - dq[db.qpos_adr]])
     angular = quat.rotate(sq[3:7], sv[3:6]) - quat.rotate(dq[3:7], dv[3:6])
     v = jnp.concatenate([sv[:3] - dv[:3], angular, sv[db.dof_adr] - dv[db.dof_adr]])
     return PoseOffsets(x, v)
@@ -527,7 +496,7 @@ def matching_start(db: MotionDatabase, playback: PlaybackState, key: jax.Array) 
     key, key_timer = jax.random.split(key)
     here = character_frame(db, playback)
     rate = db.frame_velocity[playback.clip, playback.frame]
-    velocity = _rotate(playback.offset[2], rate[:2])
+    velocity = planar.rotate(playback.offset[2], rate[:2])
     nv = db.library.qvel.shape[-1]
     state = MatchingState(
         playback=playback,
@@ -554,15 +523,9 @@ def matching_reset(db: MotionDatabase, key: jax.Array) -> MatchingState:
 
 
 def _same(a: Command, b: Command, tolerance: float) -> jax.Array:
-    return (jnp.abs(jnp.mod(a.direction - b.direction + jnp.pi, 2 * jnp.pi) - jnp.pi) <= tolerance) & (
+    return (jnp.abs(planar.wrap(a.direction - b.direction)) <= tolerance) & (
         jnp.abs(a.speed - b.speed) <= tolerance
     ) & (a.local == b.local)
-
-
-def _rotate(angle: jax.Array, v: jax.Array) -> jax.Array:
-    """2-vectors v [..., 2] rotated by `angle` (rad)."""
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
 
 
 def _select(pick: jax.Array, a, b):
@@ -607,17 +570,17 @@ def _turn_warp(db: MotionDatabase, state: MatchingState, goal_facing: jax.Array)
     cfg, pb = db.config, state.playback
     here = character_frame(db, pb)
     own = db.frame_velocity[pb.clip, pb.frame, 2] * state.rate
-    turn = jnp.clip(cfg.turn_warp_gain * wrap(goal_facing - here[2]) - own, -cfg.turn_warp_rate, cfg.turn_warp_rate)
+    turn = jnp.clip(cfg.turn_warp_gain * planar.wrap(goal_facing - here[2]) - own, -cfg.turn_warp_rate, cfg.turn_warp_rate)
     weight = db.planted[pb.clip, pb.frame].astype(jnp.float32)
     local = jnp.sum(weight[:, None] * db.feet_local[pb.clip, pb.frame], 0) / jnp.maximum(weight.sum(), 1.0)
-    pivot = here[:2] + _rotate(here[2], local)
+    pivot = here[:2] + planar.rotate(here[2], local)
     delta = turn * db.library.dt
-    about = jnp.concatenate([pivot - _rotate(delta, pivot), delta[None]])  # rotation by delta about the pivot
+    about = jnp.concatenate([pivot - planar.rotate(delta, pivot), delta[None]])  # rotation by delta about the pivot
     x, v = state.offsets
     # World-frame offsets turn with the character: positions, velocities, rotation vectors.
-    x = x.at[0:2].set(_rotate(delta, x[0:2])).at[3:5].set(_rotate(delta, x[3:5]))
-    v = v.at[0:2].set(_rotate(delta, v[0:2])).at[3:5].set(_rotate(delta, v[3:5]))
-    return state._replace(playback=pb._replace(offset=_compose(about, pb.offset)), offsets=PoseOffsets(x, v), turn=turn, pivot=pivot)
+    x = x.at[0:2].set(planar.rotate(delta, x[0:2])).at[3:5].set(planar.rotate(delta, x[3:5]))
+    v = v.at[0:2].set(planar.rotate(delta, v[0:2])).at[3:5].set(planar.rotate(delta, v[3:5]))
+    return state._replace(playback=pb._replace(offset=planar.compose(about, pb.offset)), offsets=PoseOffsets(x, v), turn=turn, pivot=pivot)
 
 
 def _search_and_jump(db: MotionDatabase, state: MatchingState, here: jax.Array, at_end: jax.Array, speed: jax.Array) -> MatchingState:
@@ -627,7 +590,7 @@ def _search_and_jump(db: MotionDatabase, state: MatchingState, here: jax.Array, 
     pb = state.playback
     clip, frame, switched, jump_rate = search(db, query(db, state), pb.clip, pb.frame, at_end, speed)
     dst = state._replace(
-        playback=PlaybackState(clip=clip, frame=frame, offset=_compose(here, _inverse(db.frame[clip, frame]))),
+        playback=PlaybackState(clip=clip, frame=frame, offset=planar.compose(here, planar.inverse(db.frame[clip, frame]))),
         phase=jnp.float32(0.0),
         rate=jump_rate,
     )
@@ -682,7 +645,7 @@ def matching_step(db: MotionDatabase, state: MatchingState, cmd: Command | None 
     # Frequent jumps between frames whose root velocities differ in direction (one long take,
     # a walk that curves) would pile the kept velocity offsets up: the CMU walk's reference
     # reached 4 m/s. The root never moves faster than the fastest frame plays.
-    played = _rotate(playback.offset[2], db.frame_velocity[playback.clip, playback.frame, :2]) * rate
+    played = planar.rotate(playback.offset[2], db.frame_velocity[playback.clip, playback.frame, :2]) * rate
     moving = played + root_v
     root_v = moving * jnp.minimum(1.0, db.max_speed / jnp.maximum(jnp.linalg.norm(moving), 1e-9)) - played
     # The kept distance moves the clip itself (its root offset), so the character frame the

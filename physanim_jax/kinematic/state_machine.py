@@ -40,8 +40,9 @@ import numpy as np
 import yaml
 from flax import struct
 
-from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, _compose, playback_pose, translate_playback
-from physanim_jax.rig import quat
+from physanim_jax.errors import PhysanimError
+from physanim_jax.geometry import planar, quat
+from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, playback_pose, translate_playback
 from physanim_jax.rig.skeleton import short
 
 NUM_FLAGS = 2
@@ -54,14 +55,13 @@ SYNC = -1.0
 """`offset` code: start the destination at the source's normalised time within its loop."""
 
 
-class StateMachineError(ValueError):
-    """A state machine description that cannot be compiled; the message is one line naming the file."""
+class StateMachineError(PhysanimError):
+    """A state machine description that cannot be compiled; the message is one line naming the
+    file and where in it (`states[2].clip`)."""
 
 
 MAX_YAML_BYTES = 2**20
 """Size of a state machine YAML file (the bundled one is 2 KB): bounds what parsing it can cost."""
-MAX_MESSAGE = 300
-"""Characters of an error message after the file name: a value is quoted, never printed whole."""
 
 
 class _NoAliasLoader(yaml.SafeLoader):
@@ -188,8 +188,7 @@ _CONDITION = re.compile(rf"^\s*(?:(not)\s+|(!))?\s*([A-Za-z_]\w*)\s*(?:(<=|>=|<|
 
 
 def _fail(source: str, where: str, problem: str) -> StateMachineError:
-    text = " ".join(f"{where}: {problem}".split()) if where else " ".join(problem.split())
-    return StateMachineError(f"{source}: {text if len(text) <= MAX_MESSAGE else text[: MAX_MESSAGE - 3] + '...'}")
+    return StateMachineError(source, f"{where}: {problem}" if where else problem)
 
 
 def _keys(source: str, where: str, d: Any, allowed: set[str], required: set[str] = frozenset()) -> dict:
@@ -339,7 +338,7 @@ def read_state_machine_yaml(path: str | os.PathLike) -> Any:
     if len(data) > MAX_YAML_BYTES:
         raise _fail(source, "", f"file is over {MAX_YAML_BYTES // 2**10} KiB; a state machine is at most that")
     try:
-        return yaml.load(data.decode("utf-8"), Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader
+        return yaml.load(data.decode("utf-8"), Loader=_NoAliasLoader)
     except UnicodeDecodeError as e:
         raise _fail(source, "", f"not UTF-8 text (byte {e.start:,})") from None
     except RecursionError:
@@ -443,7 +442,7 @@ def compile_state_machine(config: StateMachineConfig, clip_names: Sequence[str],
         names = [s.name for s in m.states] + [c.name for c in m.machines]
         dup = {n for n in names if names.count(n) > 1} | ({"any", "exit"} & set(names))
         if dup:
-            raise _fail(src, f"machine {path}", f"duplicate or reserved state name {short(sorted(dup)[0], 60)}")
+            raise _fail(src, f"machine {path}", f"duplicate or reserved state name {short(min(dup), 60)}")
         for s in m.states:
             p = f"{path}/{s.name}"
             if s.clip not in clip_names:
@@ -602,11 +601,6 @@ class StateMachineState(struct.PyTreeNode):
     key: jax.Array
 
 
-def _yaw(q: jax.Array) -> jax.Array:
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
 def _period(library: ClipLibrary, clip: jax.Array) -> jax.Array:
     """Frames per normalised unit: a cyclic clip plays 0..T-2 and wraps; a one-shot ends at T-1."""
     return jnp.maximum(library.num_frames[clip] - 1, 1).astype(jnp.float32)
@@ -620,7 +614,7 @@ def _advance(library: ClipLibrary, play: PlaybackState, loop: jax.Array) -> Play
     return PlaybackState(
         clip=play.clip,
         frame=jnp.where(wrap, 0, jnp.minimum(nxt, n - 1)),
-        offset=jnp.where(wrap, _compose(play.offset, library.cycle[play.clip]), play.offset),
+        offset=jnp.where(wrap, planar.compose(play.offset, library.cycle[play.clip]), play.offset),
     )
 
 
@@ -644,7 +638,7 @@ def _enter(library: ClipLibrary, machine: StateMachine, leaf: jax.Array, frame: 
     """The playback of `leaf` at `frame` whose root sits at `align` (x, y, yaw)."""
     clip = machine.clip[leaf]
     q = library.qpos[clip, frame]
-    yaw = align[2] - _yaw(q[3:7])
+    yaw = align[2] - quat.yaw(q[3:7])
     c, s = jnp.cos(yaw), jnp.sin(yaw)
     xy = align[:2] - jnp.stack([c * q[0] - s * q[1], s * q[0] + c * q[1]])
     return PlaybackState(clip=clip, frame=frame, offset=jnp.concatenate([xy, yaw[None]]))
@@ -716,9 +710,9 @@ def state_machine_step(library: ClipLibrary, machine: StateMachine, state: State
     start = jnp.where(machine.offset[r] == SYNC, state.elapsed / _period(library, current.clip) % 1.0, machine.offset[r])
     frame = jnp.minimum(jnp.floor(start * _period(library, dest_clip)).astype(jnp.int32), library.num_frames[dest_clip] - 1)
     q, _ = playback_pose(library, current)
-    entered = _enter(library, machine, dest, frame, jnp.concatenate([q[:2], _yaw(q[3:7])[None]]))
+    entered = _enter(library, machine, dest, frame, jnp.concatenate([q[:2], quat.yaw(q[3:7])[None]]))
     steps = machine.duration[r] / library.dt
-    pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(fire, x, y), a, b)  # noqa: E731
+    pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(fire, x, y), a, b)
     current = pick(entered, current)
     source = pick(state.current, source)
     leaf = jnp.where(fire, dest, state.leaf)
@@ -773,7 +767,7 @@ def desired_velocity(library: ClipLibrary, machine: StateMachine, state: StateMa
     """[2] world: the commanded speed along the reference's heading turned by the commanded
     direction (zero without a speed input)."""
     q = library.qpos[state.current.clip, state.current.frame]
-    heading = _yaw(q[3:7]) + state.current.offset[2]
+    heading = quat.yaw(q[3:7]) + state.current.offset[2]
     speed = jnp.where(machine.speed_index >= 0, state.inputs[jnp.maximum(machine.speed_index, 0)], 0.0)
     turn = jnp.where(machine.direction_index >= 0, state.inputs[jnp.maximum(machine.direction_index, 0)], 0.0)
     return speed * jnp.stack([jnp.cos(heading + turn), jnp.sin(heading + turn)])

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from physanim_jax.geometry import planar
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, playback_reset
 from physanim_jax.kinematic.feet import STANCE_HEIGHT, Soles, make_soles, planted_table, world_sole_points
 from physanim_jax.kinematic.joystick import JoystickScript
@@ -212,7 +213,7 @@ def steering_figures(
     error = np.linalg.norm(velocity - command, axis=-1)
     moving = counted & (np.linalg.norm(command, axis=-1) > MIN_COMMAND_SPEED)
     turn = np.arctan2(velocity[..., 1], velocity[..., 0]) - np.arctan2(command[..., 1], command[..., 0])
-    heading = np.degrees(np.abs(np.mod(turn + np.pi, 2 * np.pi) - np.pi))
+    heading = np.degrees(np.abs(planar.wrap(turn)))
 
     share = np.bincount(frames.clip.ravel(), minlength=len(clip_names)) / frames.clip.size
     total, count = foot_sliding(soles, stands, dt)

@@ -14,10 +14,11 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
+from physanim_jax.errors import one_line
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll import dof
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.ragdoll.topology import Topology, analyse
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, motion_fk
 
 FLOOR = "floor"
@@ -269,7 +270,7 @@ def build_ragdoll(rig: Rig, motions: Sequence[Motion], config: RagdollConfig = R
     except RigImportError:
         raise
     except ValueError as e:  # MjSpec refuses an element as it is added, or the compile (NaN sizes, ...)
-        raise RigImportError(rig.source or rig.name, f"MuJoCo refuses its ragdoll: {' '.join(str(e).split())[:300]}") from None
+        raise RigImportError(rig.source or rig.name, f"MuJoCo refuses its ragdoll: {one_line(e)}") from None
 
 
 def _build(rig: Rig, motions: Sequence[Motion], config: RagdollConfig) -> Ragdoll:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from physanim_jax.checks import COUNT, FRACTION, NON_NEGATIVE, POSITIVE, Range, check_fields
+from physanim_jax.checks import FRACTION, NON_NEGATIVE, POSITIVE, Range, check_fields
 
 # Names that mark fingers, facial helpers and tool sockets in common rigs (Mixamo, CMU,
 # UE/Unity humanoids, Blender Rigify). Matched case-insensitively against joint names.
@@ -35,14 +35,14 @@ RAGDOLL_RANGES = {
             "max_servo_omega_dt",
         ),
         POSITIVE,
-    ),  # fmt: skip
+    ),
     **dict.fromkeys(
         (
             "merge_length", "min_radius", "torso_min_radius_fraction", "min_foot_height", "zeta", "min_inertia",
             "min_stiffness_fraction", "max_torque_angle", "torque_cap_fraction", "armature", "friction",
         ),
         NON_NEGATIVE,
-    ),  # fmt: skip
+    ),
     "foot_zone_fraction": FRACTION,
     # Above 0.1 s no servo is stable; below 0.1 ms a second of motion is 10,000 steps.
     "timestep": Range(1e-4, 0.1, unit="seconds"),

@@ -17,9 +17,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from physanim_jax.geometry import planar, quat
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.ragdoll.topology import Topology
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion
 
 AXIS_NAMES = ("swing1", "swing2", "twist")
@@ -139,7 +139,7 @@ class RangeOfMotion:
 def unwrap_about_mean(angles: np.ndarray, axis: int = 0) -> np.ndarray:
     """Angles shifted by 2 pi to lie within pi of their circular mean (so ranges do not wrap)."""
     mean = np.arctan2(np.sin(angles).mean(axis=axis, keepdims=True), np.cos(angles).mean(axis=axis, keepdims=True))
-    return quat.wrap_angle(angles, mean)
+    return planar.wrap(angles, mean)
 
 
 def clip_rotations(topo: Topology, rest_rel: np.ndarray, motions: Sequence[Motion]) -> np.ndarray:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from physanim_jax.geometry import planar, quat
 from physanim_jax.ragdoll import dof
 from physanim_jax.ragdoll.builder import Ragdoll
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion
 
 
@@ -23,7 +23,7 @@ def pose_to_qpos(ragdoll: Ragdoll, root_pos: np.ndarray, rotations: np.ndarray) 
     angles = dof.angles_from_rotations(h, ragdoll.axes)[..., ragdoll.hinge_body, ragdoll.hinge_axis]
     # Wrap into the window centred on each hinge's limits, so a range that crosses +-pi holds.
     centre = 0.5 * (ragdoll.lower + ragdoll.upper)
-    angles = quat.wrap_angle(angles, centre)
+    angles = planar.wrap(angles, centre)
     qpos = np.zeros(rotations.shape[:-2] + (ragdoll.model.nq,))
     qpos[..., 0:3] = root_pos
     qpos[..., 3:7] = quat.normalize(rotations[..., topo.kept[0], :])

@@ -13,8 +13,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll.config import RagdollConfig
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Rig
 
 PARTS = ("root", "spine", "leg", "foot", "arm", "hand", "head", "other")

@@ -20,8 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from physanim_jax.geometry import planar, quat
 from physanim_jax.io import atomic_write_text
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
@@ -399,7 +399,7 @@ def _continuous_euler(rotations: np.ndarray, orders: list[str]) -> list[np.ndarr
         rows = np.arange(len(full))
         for t in range(1, num_frames):
             prev = angles[t - 1][:, None]
-            near = quat.wrap_angle(cands[t], prev, period=360.0)
+            near = planar.wrap(cands[t], prev, period=360.0)
             pick = np.argmin(np.abs(near - prev).sum(-1), axis=-1)
             angles[t] = near[rows, pick]
         for i, j in enumerate(full):
@@ -408,7 +408,7 @@ def _continuous_euler(rotations: np.ndarray, orders: list[str]) -> list[np.ndarr
         if 0 < len(order) < 3:
             done = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
             cands = _euler_candidates(rotations[:, j], done)  # [T, 2, 3]
-            dropped = np.abs(quat.wrap_angle(cands[..., len(order) :], 0.0, period=360.0)).sum(-1)
+            dropped = np.abs(planar.wrap(cands[..., len(order) :], 0.0, period=360.0)).sum(-1)
             kept = cands[np.arange(num_frames), np.argmin(dropped, axis=-1), : len(order)]
             out[j] = np.unwrap(kept, period=360.0, axis=0)
     return out

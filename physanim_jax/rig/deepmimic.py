@@ -42,14 +42,13 @@ from typing import Any
 
 import numpy as np
 
-from physanim_jax.rig import quat
+from physanim_jax.geometry import quat
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
     Rig,
     RigImportError,
     change_basis,
-    check_fps,
     check_frames,
     check_hierarchy,
     check_import,

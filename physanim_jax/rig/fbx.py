@@ -34,7 +34,8 @@ from typing import NamedTuple
 import numpy as np
 import ufbx
 
-from physanim_jax.rig import quat
+from physanim_jax.errors import one_line
+from physanim_jax.geometry import quat
 from physanim_jax.rig.skeleton import (
     Motion,
     Rig,
@@ -257,7 +258,7 @@ def _open_scene(path: str) -> ufbx.Scene:
             inherit_mode_handling=ufbx.InheritModeHandling.HELPER_NODES,
         )
     except (ufbx.UfbxError, RuntimeError) as e:  # RuntimeError: what ufbx's panics raise
-        reason = " ".join(str(e).split()) or type(e).__name__
+        reason = one_line(e) or type(e).__name__
         head = _head(path)
         if head.startswith(_BINARY_MAGIC):
             raise RigImportError(path, f"truncated or damaged binary FBX file (ufbx: {reason})") from None

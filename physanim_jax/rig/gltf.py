@@ -38,8 +38,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_open
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,

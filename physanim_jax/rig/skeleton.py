@@ -2,7 +2,7 @@
 
 Conventions, stated once for the whole package:
 - Units are metres, the world is Z-up (MuJoCo's), gravity is -Z.
-- Quaternions are (w, x, y, z) (see `physanim_jax.rig.quat`).
+- Quaternions are (w, x, y, z) (see `physanim_jax.geometry.quat`).
 - Joints are in topological order: `parents[j] < j`, the root is joint 0 with parent -1.
 - A joint's local transform maps its own frame into its parent's frame:
   `x_parent = translation + rotate(rotation, x_joint)`. The root's "parent" is the world.
@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from physanim_jax.rig import quat
+from physanim_jax.errors import PhysanimError
+from physanim_jax.geometry import quat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,21 +93,12 @@ def name_list(names: Sequence[Any], shown: int = 3) -> str:
     return f"[{head}, ... {more:,} more]" if more > 0 else f"[{head}]"
 
 
-def _one_line(text: str, limit: int) -> str:
-    text = " ".join(str(text).split())
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-class RigImportError(ValueError):
+class RigImportError(PhysanimError):
     """A rig or motion file that cannot be read; the message names the file and the problem,
     on one line of at most `LIMITS.max_message` characters after the path."""
 
     def __init__(self, path: Any, problem: str, where: str | None = None):
-        self.path = str(path)
-        self.where = _one_line(where, LIMITS.max_message // 3) if where else None
-        loc = f" ({self.where})" if self.where else ""
-        self.problem = _one_line(problem, LIMITS.max_message - len(loc) - 2)
-        super().__init__(f"{self.path}{loc}: {self.problem}")
+        super().__init__(path, problem, where, LIMITS.max_message)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -16,7 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from physanim_jax.rig import quat
+from physanim_jax.geometry import quat
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, checked_motion, forward_kinematics, name_list, short
 
 MIRROR_SUFFIX = "_mirror"

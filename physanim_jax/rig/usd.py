@@ -27,8 +27,9 @@ from collections.abc import Mapping
 import numpy as np
 from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
+from physanim_jax.errors import one_line
+from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_path
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
@@ -232,7 +233,7 @@ def tf_reason(e: Tf.ErrorException) -> str:
         text = str(e)
     except UnicodeDecodeError:  # the parser quoted the file's bytes, and they are not text
         return "a binary or damaged file (USD's error quotes bytes that are not UTF-8)"
-    first = re.search(r" in file \S+ : '(.*?)'\s*(?=\n\s*Error in |$)", text, re.S)
+    first = re.search(r" in file \S+ : '(.*?)'\s*(?=\n\s*Error in |$)", text, re.DOTALL)
     text = re.sub(r"pxrInternal_v\w+?__pxrReserved__(::)?", "", first.group(1) if first else text)
     return " ".join(text.split())
 
@@ -629,7 +630,7 @@ def _export_atomically(stage: Usd.Stage, path: str) -> None:
         try:
             ok = stage.GetRootLayer().Export(tmp, comment="written by physanim_jax.rig.usd.save_usd")
         except Tf.ErrorException as e:
-            raise OSError(f"{path}: USD could not write the stage: {' '.join(str(e).split())[:300]}") from None
+            raise OSError(f"{path}: USD could not write the stage: {one_line(e)}") from None
         if not ok:
             raise OSError(f"{path}: USD could not write the stage to {tmp}")
     # A stage already open on `path` in this process would keep showing the old content.

@@ -27,6 +27,7 @@ import numpy as np
 from physanim_jax.checks import MAX_STARTS, SECONDS, Range, check_fields
 from physanim_jax.env.features import features
 from physanim_jax.env.wrappers import Batched
+from physanim_jax.geometry import planar
 from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
 from physanim_jax.kinematic.joystick import JoystickScript
 
@@ -345,7 +346,7 @@ def command_errors(frames: dict, alive: np.ndarray, window: int) -> dict:
         v = _trailing_mean(frames[key], window)
         out["velocity_error_m_s"][who] = episode_mean(np.linalg.norm(v - desired, axis=-1), full & mask)
         turn = np.arctan2(v[..., 1], v[..., 0]) - np.arctan2(desired[..., 1], desired[..., 0])
-        out["heading_error_deg"][who] = episode_mean(np.degrees(np.abs(np.mod(turn + np.pi, 2 * np.pi) - np.pi)), moving & mask)
+        out["heading_error_deg"][who] = episode_mean(np.degrees(np.abs(planar.wrap(turn))), moving & mask)
     return out
 
 
@@ -456,7 +457,7 @@ def flat_metrics(clips: dict) -> dict:
     forces = [r["pushes"] for r in clips.values() if r.get("pushes")]
     for i, first in enumerate(forces[0] if forces else []):
         n = f"{first['newtons']:g}N"
-        values = lambda key: [np.nan if f[i][key] is None else f[i][key] for f in forces]  # noqa: E731
+        values = lambda key: [np.nan if f[i][key] is None else f[i][key] for f in forces]
         out[f"eval/push_survival_{n}"] = float(np.mean(values("survival")))
         for key, name in (("recovery_seconds", "push_recovery_s"), ("never_recovered", "push_never_recovered")):
             v = values(key)

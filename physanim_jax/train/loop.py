@@ -89,8 +89,17 @@ def _check_same_task(path: str, saved: dict, config: TrainConfig) -> None:
         )
 
 
+RenderHook = Callable[[DReConEnv, object, object], "Callable[[TrainState], np.ndarray] | None"]
+"""`make_render(env, networks, experiment) -> render(state) -> image [H, W, 3] uint8` (or None:
+no images): the checkpoint render `train` logs to TensorBoard beside each checkpoint. The app
+wires `play.render.make_checkpoint_render` in; training itself draws nothing."""
+
+
 def train(
-    config: TrainConfig, run_dir: str | os.PathLike, on_iteration: Callable[[int, dict, TrainState], None] | None = None
+    config: TrainConfig,
+    run_dir: str | os.PathLike,
+    on_iteration: Callable[[int, dict, TrainState], None] | None = None,
+    make_render: RenderHook | None = None,
 ) -> TrainResult:
     """Train (or resume) the run in `run_dir` to `config.experiment.total_env_steps`, or until
     `config.experiment.time_budget_minutes` is spent (counted over every resumption).
@@ -98,6 +107,7 @@ def train(
     on_iteration(env_steps, metrics, state) is called after each iteration (a progress or
     evaluation hook; the state is only valid until the next iteration; an
     exception raised there stops the run, after any checkpoint being written is finished).
+    make_render: the checkpoint render (`RenderHook`; None: no images).
 
     The run folder is locked while it trains (`RunLock`: a second trainer there is a
     CheckpointError naming the first); a non-finite loss or state stops the run with
@@ -108,14 +118,14 @@ def train(
     run_dir = Path(run_dir)
     try:
         with RunLock(run_dir) if jax.process_index() == 0 else contextlib.nullcontext():
-            return _train(config, run_dir, on_iteration)
+            return _train(config, run_dir, on_iteration, make_render)
     except OSError as e:
         if e.filename is None:  # a write to an open file (metrics, logs) says no path: name the folder
             raise OSError(e.errno, e.strerror, str(run_dir)) from None
         raise
 
 
-def _train(config: TrainConfig, run_dir: Path, on_iteration) -> TrainResult:
+def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> TrainResult:
     started = time.perf_counter()
     exp, ppo = config.experiment, config.ppo
     # Every process trains its share; one writes the logs (checkpoints are collective: orbax).
@@ -152,7 +162,7 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration) -> TrainResult:
     start = int(state.iteration)
     budget = math.inf if exp.time_budget_minutes is None else 60.0 * exp.time_budget_minutes
     evaluate = make_checkpoint_evaluation(env, trainer.networks, exp) if lead else None
-    render = make_checkpoint_render(env, trainer.networks, exp) if lead and exp.tensorboard else None
+    render = make_render(env, trainer.networks, exp) if make_render is not None and lead and exp.tensorboard else None
 
     metrics: dict = {}
     try:
@@ -255,32 +265,3 @@ def make_checkpoint_evaluation(env: DReConEnv, networks, exp) -> Callable[[Train
     evaluate = make_tracking_evaluator(env, EvalConfig(starts=exp.eval_starts, horizon_seconds=exp.eval_horizon_seconds))
     act = policy_actor(networks)
     return lambda state: evaluate(act, (state.params, state.normalizer), seed=exp.seed)
-
-
-RENDER_FRAMES = 6
-"""Frames in a checkpoint's render strip (evenly spaced over `render_seconds`)."""
-
-
-def make_checkpoint_render(env: DReConEnv, networks, exp) -> Callable[[TrainState], np.ndarray] | None:
-    """`render(state) -> image [RENDER_FRAMES * 120, 320, 3] uint8`: the policy from the first
-    clip's first frame for `exp.render_seconds`, a column of frames (reference left, simulation
-    right) for TensorBoard; None when `render_seconds` is 0. Raises RuntimeError without
-    offscreen OpenGL. The episode is compiled once."""
-    if exp.render_seconds <= 0:
-        return None
-    from physanim_jax.kinematic.clips import PlaybackState
-    from physanim_jax.retarget.play import make_episode, play_result
-    from physanim_jax.retarget.render import render_frames
-
-    dt = env.control_dt
-    steps = max(int(round(exp.render_seconds / dt)), 1)
-    episode = make_episode(env, networks, steps)
-    start = PlaybackState(jnp.int32(0), jnp.int32(0), jnp.zeros(3, jnp.float32))
-    pick = np.linspace(0, steps, RENDER_FRAMES).round().astype(int)
-
-    def render(state: TrainState) -> np.ndarray:
-        sim, ref, failed = jax.device_get(episode(state.params, state.normalizer, start, jax.random.key(exp.seed), None))
-        result = play_result(env.ragdoll, sim, ref, failed, 1.0 / dt, env.clip_names[0])
-        return np.concatenate(list(render_frames(result, 160, 120, frames=pick)), axis=0)
-
-    return render

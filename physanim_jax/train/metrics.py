@@ -63,9 +63,9 @@ def _parse_row(line: str, path: Path, number: int) -> dict:
         raise ValueError(f"{path}, line {number}: not valid JSON ({e.msg}): {line[:80]!r}") from None
     if not isinstance(row, dict):
         # ValueError, not TypeError: the file's content is malformed, like a JSON syntax error.
-        raise ValueError(f"{path}, line {number}: expected a JSON object, got {type(row).__name__}")  # noqa: TRY004
+        raise ValueError(f"{path}, line {number}: expected a JSON object, got {type(row).__name__}")
     if not isinstance(row.get("step"), int) or isinstance(row["step"], bool):
-        raise ValueError(f"{path}, line {number}: missing or non-integer 'step'")  # noqa: TRY004
+        raise ValueError(f"{path}, line {number}: missing or non-integer 'step'")
     for k, v in row.items():
         if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
             raise ValueError(f"{path}, line {number}: value of {k!r} is not a number or null: {v!r}")

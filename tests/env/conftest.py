@@ -7,11 +7,11 @@ test_batched.py) and for comparing the two engines (test_backends.py, test_pertu
 
 import jax
 import pytest
+from shared_data import DATA
 
 from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
-from shared_data import DATA
 
 
 def _character(rig_path, motion_paths=()):

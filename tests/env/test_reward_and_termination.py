@@ -1,6 +1,7 @@
 """DReCon reward, observations and early termination on real ragdolls (the C engine's kinematics vs the reference table)."""
 
 import dataclasses
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -79,8 +80,8 @@ def test_perturbing_the_pose_lowers_pos_and_local_monotonically(scorer, referenc
         _, terms, _, _ = scorer(q, qvel, controller)
         pos.append(float(terms["pos"]))
         local.append(float(terms["local"]))
-    assert all(a > b for a, b in zip(pos, pos[1:])), pos
-    assert all(a > b for a, b in zip(local, local[1:])), local
+    assert all(a > b for a, b in itertools.pairwise(pos)), pos
+    assert all(a > b for a, b in itertools.pairwise(local)), local
     assert local[-1] < 0.5 * local[0]
 
 

@@ -4,6 +4,7 @@ schedule (no physics)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+
 from physanim_jax.env import AutoReset, Batched
 from physanim_jax.env.base import State
 

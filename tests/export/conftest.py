@@ -45,7 +45,7 @@ def steps(run_dir) -> list[int]:
 
 @pytest.fixture(scope="session")
 def policy(run_dir):
-    from physanim_jax.checkpoints.policy import load_policy
+    from physanim_jax.train.policy import load_policy
 
     return load_policy(run_dir)
 

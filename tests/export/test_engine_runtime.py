@@ -67,10 +67,10 @@ def deepmimic_exported(tmp_path_factory):
     path and its non-zero initial action are checked too."""
     from training_runs import tiny_config
 
-    from physanim_jax.checkpoints.policy import load_policy
     from physanim_jax.export.policy import export_policy
     from physanim_jax.train.config import RigSource
     from physanim_jax.train.loop import train
+    from physanim_jax.train.policy import load_policy
 
     rig = RigSource(path=str(DEEPMIMIC / "humanoid3d.txt"), motions=(str(DEEPMIMIC / "motions" / "humanoid3d_walk.txt"),))
     folder = tmp_path_factory.mktemp("deepmimic_run")
@@ -82,7 +82,7 @@ def deepmimic_exported(tmp_path_factory):
 
 @pytest.mark.parametrize("character", ["cmu_walk", "deepmimic_walk"])
 def test_runtime_reproduces_play(character, request):
-    from physanim_jax.retarget.play import play
+    from physanim_jax.play.rollout import play
 
     if character == "cmu_walk":
         policy, exported = request.getfixturevalue("policy"), request.getfixturevalue("exported")

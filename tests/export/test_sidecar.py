@@ -297,8 +297,8 @@ def test_engine_axis_conversions_are_consistent(exported, engine, axes, to_engin
 
 def test_the_rig_mapping_drives_the_rig_from_the_sidecar_alone(exported, policy):
     """`rig.mapping` carried out with the sidecar's numbers only gives `qpos_to_pose`'s rig pose."""
+    from physanim_jax.geometry.quat import mul as qmul  # plain quaternion algebra, no rig data
     from physanim_jax.ragdoll.mapping import qpos_to_pose
-    from physanim_jax.rig.quat import mul as qmul  # plain quaternion algebra, no rig data
 
     _, side, _, _ = exported
     rig, actions = side["rig"], side["action"]["layout"]

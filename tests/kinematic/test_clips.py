@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from shared_data import DATA
 
+from physanim_jax.geometry.quat import yaw as yaw_of
 from physanim_jax.kinematic import make_clip_library, playback_done, playback_pose, playback_reset, playback_step
-from physanim_jax.kinematic.clips import yaw_of
 from physanim_jax.ragdoll import build_ragdoll, motion_to_qpos
 from physanim_jax.rig import load, resample
-from shared_data import DATA
 
 DT = 1.0 / 30.0
 

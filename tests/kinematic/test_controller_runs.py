@@ -5,9 +5,9 @@ import json
 import math
 
 import pytest
+from shared_data import DATA
 
 from physanim_jax.cli import main
-from shared_data import DATA
 
 CLIPS = ("humanoid3d_walk", "walker_turn_left0")
 
@@ -61,7 +61,7 @@ def test_play_follows_a_scripted_path(run, joystick, tmp_path, capsys):
 
     out = tmp_path / "path.bvh"
     assert main(["play", str(run), "--joystick", str(joystick), "--out", str(out)]) == 0
-    rig, (motion,) = load(out)
+    _rig, (motion,) = load(out)
     assert motion.num_frames == 31  # the script's 1 s at 30 Hz, and the first frame
 
 

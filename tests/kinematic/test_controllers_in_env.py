@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_data import DATA
 
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.drecon import DReConEnv
@@ -14,7 +15,6 @@ from physanim_jax.kinematic import CONTROLLERS, JoystickError, PlaybackState, lo
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
 from physanim_jax.train.evaluate import command_errors
-from shared_data import DATA
 
 CLIPS = ("humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0")
 

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_data import DATA
 
 from physanim_jax.kinematic import PlaybackState, make_clip_library, playback_pose, playback_step
 from physanim_jax.kinematic.joystick import Trajectory, command, predict, spring_velocity, trajectory_step
@@ -22,7 +23,6 @@ from physanim_jax.kinematic.motion_matching import (
 )
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
-from shared_data import DATA
 
 DT = 1.0 / 30.0
 CLIPS = ("humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0")
@@ -211,7 +211,7 @@ def test_a_start_keeps_to_its_clip_until_the_joystick_moves(setup):
 
 
 def test_a_run_to_walk_transition_brakes_gradually(setup):
-    _, library, db = setup
+    _, _library, db = setup
     run = CLIPS.index("humanoid3d_run")
     step = jax.jit(lambda s, c: matching_step(db, s, c))
     state = matching_start(db, PlaybackState(jnp.int32(run), jnp.int32(0), jnp.zeros(3, jnp.float32)), jax.random.key(2))
@@ -281,7 +281,7 @@ def test_searching_only_the_due_rows_decides_as_searching_every_row(setup):
 def test_a_translated_character_plays_on_translated(setup):
     """`matching_translate` moves every position the state holds: stepping a moved character is
     the moved step (the env's leash relies on it), through searches and warps."""
-    ragdoll, library, db = setup
+    _ragdoll, _library, db = setup
     shift = jnp.array([0.8, -0.3], jnp.float32)
 
     @jax.jit

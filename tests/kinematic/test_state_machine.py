@@ -8,13 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import yaml
+from shared_data import DATA
 
 from physanim_jax.kinematic import make_clip_library
-from physanim_jax.kinematic.clips import playback_pose
 from physanim_jax.kinematic import state_machine as sm
+from physanim_jax.kinematic.clips import playback_pose
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
-from shared_data import DATA
 
 DT = 1.0 / 30.0
 CLIPS = ["humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0"]

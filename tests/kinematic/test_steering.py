@@ -7,16 +7,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from shared_data import DATA
 
 from physanim_jax.kinematic import make_clip_library, steering
 from physanim_jax.kinematic.config import MatchingConfig
 from physanim_jax.kinematic.feet import make_soles, sole_points, world_sole_points
 from physanim_jax.kinematic.joystick import random_command
-from physanim_jax.kinematic.motion_matching import INPUTS, build_database, foot_bodies, leg_bodies, make_motion_matching, reachable_speeds
+from physanim_jax.kinematic.motion_matching import (
+    INPUTS,
+    foot_bodies,
+    leg_bodies,
+    make_motion_matching,
+    reachable_speeds,
+)
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
 from physanim_jax.rig.symmetry import with_mirrors
-from shared_data import DATA
 
 DT = 1.0 / 30.0
 CLIPS = ("humanoid3d_walk", "humanoid3d_run", "walker_walk_forward", "walker_turn_left0", "walker_turn_right0")

@@ -11,11 +11,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from shared_data import DATA
 
 import physanim_jax.rig as rig_api
 from physanim_jax.ragdoll import Ragdoll, RagdollConfig, build_ragdoll
 from physanim_jax.rig.skeleton import Motion, Rig
-from shared_data import DATA
 
 NAMES = ("cmu", "deepmimic", "cesium")
 

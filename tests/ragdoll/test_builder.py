@@ -7,15 +7,15 @@ import copy
 import dataclasses
 import itertools
 
+import mjcf_precision
 import mujoco
 import numpy as np
 import pytest
+from shared_data import DATA
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll import RagdollConfig, build_ragdoll, builder
 from physanim_jax.ragdoll.mapping import motion_to_qpos
-from physanim_jax.rig import quat
-from shared_data import DATA
-import mjcf_precision
 
 Z = np.array([0.0, 0.0, 1.0])
 LIMB_PARTS = ("leg", "arm", "hand", "head", "other")
@@ -574,7 +574,7 @@ def test_mjx_step_matches_mujoco(mjx_deepmimic):
 def test_mjx_step_with_foot_contact_is_finite(mjx_deepmimic):
     """On the floor (the first frame has one foot box 1.7 cm deep): MJX 3.17 makes one contact for
     the tilted box where C makes two, so the two agree only loosely after one step."""
-    rd, compare = mjx_deepmimic
+    _rd, compare = mjx_deepmimic
     qpos, qvel, data = compare(lift=0.0, push=0.0)
     assert data.ncon > 0
     assert np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))
@@ -589,7 +589,7 @@ def test_mjx_step_with_foot_contact_is_finite(mjx_deepmimic):
 )
 def test_mjx_step_matches_mujoco_with_saturated_servos(mjx_deepmimic):
     rd, compare = mjx_deepmimic
-    qpos, qvel, data = compare(lift=0.3, push=0.05)
+    _qpos, qvel, data = compare(lift=0.3, push=0.05)
     assert np.any(np.abs(data.actuator_force) >= rd.force_limit * (1 - 1e-9))  # some servo saturates
     np.testing.assert_allclose(qvel, data.qvel, atol=1e-3)
 

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
+
+import mjcf_precision
 import mujoco
 import numpy as np
 import pytest
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll import dof
 from physanim_jax.ragdoll.mapping import motion_to_qpos
-from physanim_jax.rig import quat
-import mjcf_precision
 
 
 def random_axes(rng, n):
@@ -122,9 +124,9 @@ def test_raising_threshold_removes_dof_monotonically(character):
     builds = [character.build(dof_threshold_deg=t) for t in thresholds]
     counts = [r.num_dof for r in builds]
     assert counts[2] == character.ragdoll.num_dof  # 5 degrees is the default
-    assert all(a >= b for a, b in zip(counts, counts[1:])), counts
+    assert all(a >= b for a, b in itertools.pairwise(counts)), counts
     assert counts[0] > counts[2] > counts[-2] and counts[-1] == 0, counts
-    for lo, hi in zip(builds, builds[1:]):
+    for lo, hi in itertools.pairwise(builds):
         assert not (hi.rom.kept & ~lo.rom.kept).any()  # a kept set only shrinks
     for r, t in zip(builds, thresholds):
         span = np.rad2deg(r.rom.high - r.rom.low)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import mjcf_precision
 import mujoco
 import numpy as np
 import pytest
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll import motion_to_qpos, pose_to_qpos, qpos_to_motion, qpos_to_pose
-from physanim_jax.rig import quat, skeleton
-import mjcf_precision
+from physanim_jax.rig import skeleton
 
 
 def rotation_angle(a, b):

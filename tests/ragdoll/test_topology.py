@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
+import mjcf_precision
 import mujoco
 import numpy as np
 import pytest
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll.config import DEFAULT_PRUNE
-from physanim_jax.rig import quat
-import mjcf_precision
 
 CMU_FINGERS = ("LFingers", "LThumb", "RFingers", "RThumb")
 CMU_HELPERS = ("LHipJoint", "RHipJoint", "lowerback", "lowerneck", "LeftCollar", "RightCollar", "lhand", "rhand")

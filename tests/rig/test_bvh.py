@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from shared_data import DATA
 
 import physanim_jax.rig
 from physanim_jax.assets import DEFAULT_CHARACTER
-from physanim_jax.rig import bvh, quat
+from physanim_jax.geometry import quat
+from physanim_jax.rig import bvh
 from physanim_jax.rig.skeleton import RigImportError, motion_fk
-from shared_data import DATA
-
 
 WALK = DATA / "bvh" / "cmu_131_01_walk.bvh"
 JUMPS = DATA / "bvh" / "cmu_01_01_jumps_turn.bvh"
@@ -60,10 +60,10 @@ def raw_bvh(text: str) -> dict:
             frames = np.array([[float(x) for x in ln.split()] for ln in lines[i + 3 :] if ln.split()])
             break
     starts = np.cumsum([0] + [len(channels[n]) for n in names])
-    return dict(
-        lines=lines, motion_line=i, names=names, offsets=offsets, channels=channels, end_sites=end_sites, frames=frames,
-        num_frames=num_frames, frame_time=frame_time, column={n: int(s) for n, s in zip(names, starts)},
-    )  # fmt: skip
+    return {
+        "lines": lines, "motion_line": i, "names": names, "offsets": offsets, "channels": channels, "end_sites": end_sites, "frames": frames,
+        "num_frames": num_frames, "frame_time": frame_time, "column": {n: int(s) for n, s in zip(names, starts)},
+    }  # fmt: skip
 
 
 def raw_rotation_matrices(raw: dict, name: str) -> np.ndarray:
@@ -386,7 +386,7 @@ def test_small_bvh_fk_by_hand(tmp_path):
 def test_small_bvh_mixed_orders_on_one_frame(tmp_path):
     # mid lists Y X Z: R = Ry(30) Rx(40) Rz(50); root lists Z X Y: R = Rz(10) Rx(20) Ry(60).
     frame = "0 0 0 10 20 60 0 10 0 30 40 50 0 0 0"
-    rig, m = bvh.load_bvh(write(tmp_path, with_line(FRAME_LINE + 1, frame)), scale=1.0, up_axis="Z")
+    _rig, m = bvh.load_bvh(write(tmp_path, with_line(FRAME_LINE + 1, frame)), scale=1.0, up_axis="Z")
     np.testing.assert_allclose(quat.to_matrix(m.rotations[1, 0]), Rotation.from_euler("ZXY", [10, 20, 60], degrees=True).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(quat.to_matrix(m.rotations[1, 1]), Rotation.from_euler("YXZ", [30, 40, 50], degrees=True).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(quat.to_matrix(m.rotations[1, 2]), np.eye(3), atol=1e-12)

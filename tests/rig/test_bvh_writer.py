@@ -13,8 +13,9 @@ from scipy.spatial.transform import Rotation
 from shared_data import DATA
 
 from physanim_jax.assets import DEFAULT_CHARACTER
+from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_open
-from physanim_jax.rig import bvh, quat
+from physanim_jax.rig import bvh
 from physanim_jax.rig.bvh import load_bvh, save_bvh
 from physanim_jax.rig.skeleton import Motion, Rig, motion_fk
 

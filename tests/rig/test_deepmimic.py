@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_data import DATA
 
-from physanim_jax.rig import quat
+from physanim_jax.geometry import quat
 from physanim_jax.rig.deepmimic import euler_xyz_to_quat, load_deepmimic
 from physanim_jax.rig.skeleton import RigImportError, motion_fk
-from shared_data import DATA
 
 CLIPS = ("walk", "run", "spinkick", "roll")
 NAMES = (
@@ -97,7 +97,7 @@ def test_walk_timing(walk):
 
 
 def test_walk_kinematics(walk, walk_fk):
-    rig, _ = walk
+    _rig, _ = walk
     pos, _, tips = walk_fk
     root_z = pos[:, 0, 2]
     assert 0.8 < root_z.min() and root_z.max() < 1.1
@@ -149,7 +149,7 @@ def test_roll_irregular_dt_is_resampled():
     frames = np.array(raw(clip("roll"))["Frames"])
     dts = frames[:-1, 0]
     assert np.ptp(dts) > 0.01  # the file really has an irregular step
-    rig, (motion,) = load_deepmimic(CHAR, [clip("roll")])
+    _rig, (motion,) = load_deepmimic(CHAR, [clip("roll")])
     assert motion.fps == 60.0
     assert abs(motion.duration - dts.sum()) < 1.0 / motion.fps
     # Same first and last poses (the loop is kept whole).

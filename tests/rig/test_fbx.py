@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import gc
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import NamedTuple
 
 import numpy as np
 import pytest
+from shared_data import DATA
 
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll.builder import build_ragdoll
-from physanim_jax.rig import loaders, quat, skeleton
+from physanim_jax.rig import loaders, skeleton
 from physanim_jax.rig.fbx import load_fbx
 from physanim_jax.rig.skeleton import RigImportError
-from shared_data import DATA
 
 FBX = DATA / "fbx" / "cmu_131_01_walk_blender.fbx"
 BVH = DATA / "bvh" / "cmu_131_01_walk.bvh"
@@ -160,7 +163,7 @@ class Bone(NamedTuple):
     name: str
     parent: int  # index in the file's bone list, -1: the scene root
     translation: tuple = (0, 0, 0)
-    props: dict = {}  # more vector properties: "PreRotation", "Lcl Rotation"...
+    props: Mapping = MappingProxyType({})  # more vector properties: "PreRotation", "Lcl Rotation"...
     kind: str = "LimbNode"
 
 

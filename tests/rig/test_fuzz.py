@@ -15,9 +15,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from shared_data import DATA
 
 from physanim_jax.rig.skeleton import LIMITS, RigImportError, name_list
-from shared_data import DATA
 
 _SPEC = importlib.util.spec_from_file_location("fuzz_importers", Path(__file__).resolve().parents[2] / "benchmarks" / "fuzz_importers.py")
 fuzz = sys.modules.setdefault("fuzz_importers", importlib.util.module_from_spec(_SPEC))

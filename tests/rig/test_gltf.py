@@ -13,11 +13,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from physanim_jax.ragdoll import build_ragdoll
-from physanim_jax.rig import gltf, loaders, quat, skeleton
-from physanim_jax.rig.skeleton import RigImportError
 from shared_data import DATA
+
+from physanim_jax.geometry import quat
+from physanim_jax.ragdoll import build_ragdoll
+from physanim_jax.rig import gltf, loaders, skeleton
+from physanim_jax.rig.skeleton import RigImportError
 
 CMU_GLB = DATA / "gltf" / "cmu_131_01_walk_blender.glb"
 CMU_BVH = DATA / "bvh" / "cmu_131_01_walk.bvh"

@@ -26,19 +26,19 @@ import mujoco
 import numpy as np
 import pytest
 from pxr import Sdf, UsdUtils
+from shared_data import DATA
 
 from physanim_jax.kinematic.controllers import DEFAULT_STATE_MACHINE
 from physanim_jax.kinematic.state_machine import StateMachineError, load_state_machine_config
+from physanim_jax.play.rollout import play_result
+from physanim_jax.play.view import write_view
+from physanim_jax.play.write import write_tracks
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.ragdoll.builder import _element_id
-from physanim_jax.retarget.play import play_result
-from physanim_jax.retarget.view import write_view
-from physanim_jax.retarget.write import write_tracks
 from physanim_jax.rig import gltf, loaders, skeleton
 from physanim_jax.rig.fbx import load_fbx
 from physanim_jax.rig.skeleton import RigImportError
 from physanim_jax.rig.usd import load_usd
-from shared_data import DATA
 
 CESIUM_GLB = DATA / "gltf" / "CesiumMan.glb"
 CMU_GLB = DATA / "gltf" / "cmu_131_01_walk_blender.glb"

@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
+from shared_data import DATA
 
 from physanim_jax.assets import DEFAULT_CHARACTER
-from physanim_jax.rig import bvh, quat
-from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, auto_scale, change_basis, forward_kinematics, motion_fk, resample, resample_times
-from shared_data import DATA
+from physanim_jax.geometry import quat
+from physanim_jax.rig import bvh
+from physanim_jax.rig.skeleton import (
+    Motion,
+    Rig,
+    RigImportError,
+    auto_scale,
+    change_basis,
+    forward_kinematics,
+    motion_fk,
+    resample,
+    resample_times,
+)
 
 Z = np.array([0.0, 0.0, 1.0])
 X = np.array([1.0, 0.0, 0.0])
@@ -24,27 +34,27 @@ def rot(axis, deg):
 
 def chain_rig(**kw) -> Rig:
     """root -> a -> b; offsets (1,0,0) and (0,1,0), no rest rotation."""
-    args = dict(
-        name="chain",
-        joint_names=("root", "a", "b"),
-        parents=np.array([-1, 0, 1]),
-        offsets=np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-        rest_rotations=np.tile(quat.IDENTITY, (3, 1)),
-        end_sites={2: np.array([0.0, 0.0, 0.5])},
-        source="chain.test",
-    )
+    args = {
+        "name": "chain",
+        "joint_names": ("root", "a", "b"),
+        "parents": np.array([-1, 0, 1]),
+        "offsets": np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+        "rest_rotations": np.tile(quat.IDENTITY, (3, 1)),
+        "end_sites": {2: np.array([0.0, 0.0, 0.5])},
+        "source": "chain.test",
+    }
     args.update(kw)
     return Rig(**args)
 
 
 def motion(frames: int = 4, joints: int = 3, **kw) -> Motion:
-    args = dict(
-        name="clip",
-        fps=30.0,
-        translations=np.zeros((frames, joints, 3)),
-        rotations=np.tile(quat.IDENTITY, (frames, joints, 1)),
-        source="clip.test",
-    )
+    args = {
+        "name": "clip",
+        "fps": 30.0,
+        "translations": np.zeros((frames, joints, 3)),
+        "rotations": np.tile(quat.IDENTITY, (frames, joints, 1)),
+        "source": "clip.test",
+    }
     args.update(kw)
     return Motion(**args)
 

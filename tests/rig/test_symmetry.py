@@ -7,15 +7,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from shared_data import DATA
 
 import physanim_jax.rig as rig_api
+from physanim_jax.geometry import quat
 from physanim_jax.ragdoll import build_ragdoll
-from physanim_jax.rig import quat
 from physanim_jax.rig.skeleton import Motion, Rig, motion_fk
 from physanim_jax.rig.symmetry import SymmetryError, find_symmetry, mirror_motion, with_mirrors
 from physanim_jax.train.config import RigSource, TrainConfig
 from physanim_jax.train.loop import load_source
-from shared_data import DATA
 
 DM = DATA / "deepmimic"
 DEEPMIMIC_PAIRS = tuple((f"left_{j}", f"right_{j}") for j in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist"))
@@ -242,14 +242,14 @@ def test_with_mirrors_appends_mirrors_once(turn):
 
 
 def test_load_source_mirrors_the_default_character():
-    rig, motions = load_source(TrainConfig())
+    _rig, motions = load_source(TrainConfig())
     assert [m.name for m in motions] == ["cmu_131_01_walk", "cmu_131_01_walk_mirror"]
     _, single = load_source(TrainConfig(rig=RigSource(mirror=False)))
     assert [m.name for m in single] == ["cmu_131_01_walk"]
 
 
 def test_load_source_warns_once_and_goes_on_without_symmetry(capsys):
-    rig, motions = load_source(TrainConfig(rig=RigSource(path=str(DATA / "usd/skinnedArm.usda"))))
+    _rig, motions = load_source(TrainConfig(rig=RigSource(path=str(DATA / "usd/skinnedArm.usda"))))
     assert [m.name for m in motions] == ["Anim"]
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "skinnedArm.usda" in err[0] and "rig.mirror=false" in err[0]

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, UsdUtils, Vt
-
-from physanim_jax.rig import loaders, quat, skeleton, usd
-from physanim_jax.rig.skeleton import RigImportError
 from shared_data import DATA
 
+from physanim_jax.geometry import quat
+from physanim_jax.rig import loaders, skeleton, usd
+from physanim_jax.rig.skeleton import RigImportError
 
 CESIUM = DATA / "usd" / "CesiumMan.usdz"
 ARM = DATA / "usd" / "skinnedArm.usda"
@@ -156,11 +156,13 @@ def author_stage(
     bind=False,
     animate=True,
     bound=True,
-    root_translations={0: (0, 0, 100), 2: (20, 0, 100)},
+    root_translations=None,
 ) -> Path:
     """A Z-up stage: an Xform at x=50 holding a 2-joint Skeleton (root 100 units up, turned
     90 degrees about Z; child 10 units along the root's X) and a SkelAnimation moving the root.
     """
+    if root_translations is None:
+        root_translations = {0: (0, 0, 100), 2: (20, 0, 100)}
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
@@ -195,9 +197,9 @@ def expected_child(frames, scale):
 @pytest.mark.parametrize(
     "kind",
     [
-        dict(),
-        dict(skel_root=False, bound=False),  # no SkelRoot, animation found by its joints
-        dict(rest=False, bind=True),  # rest pose derived from the bind pose
+        {},
+        {"skel_root": False, "bound": False},  # no SkelRoot, animation found by its joints
+        {"rest": False, "bind": True},  # rest pose derived from the bind pose
     ],
     ids=["bound", "unbound-no-skelroot", "bind-only"],
 )

@@ -13,7 +13,8 @@ from shared_data import DATA
 
 import physanim_jax.rig
 from physanim_jax.assets import DEFAULT_CHARACTER
-from physanim_jax.rig import quat, skeleton, usd
+from physanim_jax.geometry import quat
+from physanim_jax.rig import skeleton, usd
 from physanim_jax.rig.skeleton import Motion, Rig
 
 USD_SOURCES = sorted(p for p in DATA.glob("**/*.usd*") if p.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz"))

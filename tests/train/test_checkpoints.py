@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from conftest import TINY_PPO, tiny_config
 
-from physanim_jax.checkpoints import CheckpointError, Checkpointer
-from physanim_jax.train.config import TrainConfig, from_dict
 from physanim_jax.character import Character
+from physanim_jax.checkpoints import Checkpointer, CheckpointError
 from physanim_jax.env.drecon import DReConEnv
+from physanim_jax.train.config import TrainConfig, from_dict
 from physanim_jax.train.loop import train
 from physanim_jax.train.metrics import read_metrics
 

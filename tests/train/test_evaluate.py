@@ -14,7 +14,6 @@ import pytest
 from training_runs import tiny_config
 
 from physanim_jax.cli import main
-from physanim_jax.checkpoints.policy import load_policy
 from physanim_jax.train.evaluate import (
     EvalConfig,
     flat_metrics,
@@ -27,6 +26,7 @@ from physanim_jax.train.evaluate import (
     start_states,
     zero_actor,
 )
+from physanim_jax.train.policy import load_policy
 
 FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival", "pushes", "command"}
 
@@ -82,7 +82,7 @@ def test_push_list_and_recovery_time_on_the_tiny_run(policy, env):
     # Pushes every 0.2 s for 0.1 s, so a 0.6 s episode of the tiny run's policy meets two of each force.
     config = EvalConfig(starts=4, horizon_seconds=0.6, push_newtons=(20.0, 60.0), push_every_seconds=0.2, push_seconds=0.1)
     clips = make_tracking_evaluator(env, config)(policy_actor(policy.networks), (policy.params, policy.normalizer))
-    (name, row), = clips.items()
+    (_name, row), = clips.items()
     assert [p["newtons"] for p in row["pushes"]] == [20.0, 60.0]
     for p in row["pushes"]:
         assert 0 <= p["survival"] <= 1 and p["counted"] > 0
@@ -175,7 +175,7 @@ def test_eval_config_is_checked():
 
 
 def test_a_run_ends_with_the_zero_action_baseline_beside_its_evaluation(trained_result, env):
-    from physanim_jax.train.app import closing_summary
+    from physanim_jax.app import closing_summary
 
     m = trained_result.metrics
     exp = tiny_config(iterations=2, checkpoint_every=1, eval_starts=2).experiment

@@ -25,7 +25,7 @@ def compose(overrides):
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
 
-    from physanim_jax.train.app import schema
+    from physanim_jax.app import schema
 
     ConfigStore.instance().store(name="train_schema", node=schema())
     with initialize_config_dir(str(CONFIGS), version_base="1.3"):
@@ -95,7 +95,7 @@ def test_physanim_train_is_the_hydra_app(capsys):
 
 
 def test_run_folder_names_are_one_level_and_bounded():
-    from physanim_jax.train.app import MAX_RUN_NAME, run_name
+    from physanim_jax.app import MAX_RUN_NAME, run_name
 
     assert run_name("experiment=smoke,ppo=small") == "experiment=smoke,ppo=small"
     assert run_name("rig.path=/data/hero.bvh") == "rig.path=hero"  # a file stem, not a folder per segment
@@ -108,7 +108,7 @@ def test_run_folder_names_are_one_level_and_bounded():
 
 
 def test_runs_whose_stems_meet_get_folders_of_their_own(tmp_path):
-    from physanim_jax.train.app import claim_run_folder, run_name
+    from physanim_jax.app import claim_run_folder, run_name
 
     first, second = "rig.path=/a/hero.bvh", "rig.path=/b/hero.bvh"
     name = run_name(first, tmp_path)
@@ -148,7 +148,7 @@ def test_a_failed_start_leaves_no_folder_and_more_steps_continue_the_run(tmp_pat
 def test_train_help_lists_every_key_with_its_documentation(capsys):
     import dataclasses
 
-    from physanim_jax.train.app import field_docs
+    from physanim_jax.app import field_docs
 
     assert main(["train", "--help"]) == 0
     text = capsys.readouterr().out

@@ -118,7 +118,7 @@ def test_a_non_finite_loss_is_caught_on_the_host(tmp_path):
 def test_a_diverging_run_stops_at_its_last_good_checkpoint(tmp_path, monkeypatch):
     """The second iteration's parameters turn NaN: the run stops there, its checkpoint is the
     first iteration's, and it resumes (the restore check would refuse a NaN state)."""
-    import physanim_jax.train.loop as loop
+    from physanim_jax.train import loop
 
     real = loop.make_trainer
 
@@ -229,7 +229,7 @@ def test_a_full_or_read_only_disk_is_one_line_naming_the_checkpoints(tmp_path, e
 
 
 def test_a_refused_write_to_an_open_file_names_the_run_folder(tmp_path, monkeypatch):
-    import physanim_jax.train.loop as loop
+    from physanim_jax.train import loop
 
     def full(*args):
         raise OSError(errno.ENOSPC, "No space left on device")  # a metrics flush: no file name
@@ -338,7 +338,7 @@ def test_an_absurd_joystick_script_is_one_line_naming_the_file(tmp_path, text, p
 
 
 def test_a_joystick_script_is_read_with_a_size_bound(tmp_path, monkeypatch):
-    import physanim_jax.kinematic.joystick as joystick
+    from physanim_jax.kinematic import joystick
 
     monkeypatch.setattr(joystick, "MAX_SCRIPT_BYTES", 64)
     path = tmp_path / "big.csv"

@@ -5,10 +5,10 @@ from __future__ import annotations
 import csv
 import json
 import math
-import struct
 
 import numpy as np
 import pytest
+from tensorboard_files import tensorboard_events
 
 from physanim_jax.train.metrics import MetricsLogger, Progress, read_metrics
 
@@ -24,22 +24,6 @@ def csv_rows(run_dir) -> tuple[list[str], list[list[str]]]:
     with open(run_dir / "metrics.csv", newline="") as f:
         header, *rows = list(csv.reader(f))
     return header, rows
-
-
-def tensorboard_events(run_dir) -> list:
-    """Every Event in run_dir/tensorboard, decoded from the TFRecord framing (u64 length, u32 crc, data, u32 crc)."""
-    from tensorboardX.proto.event_pb2 import Event
-
-    files = sorted((run_dir / "tensorboard").glob("events.out.tfevents.*"))
-    events = []
-    for path in files:
-        data = path.read_bytes()
-        pos = 0
-        while pos < len(data):
-            (length,) = struct.unpack_from("<Q", data, pos)
-            events.append(Event.FromString(data[pos + 12 : pos + 12 + length]))
-            pos += 12 + length + 4
-    return events
 
 
 def scalars(events) -> dict[str, list[tuple[int, float]]]:

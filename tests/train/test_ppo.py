@@ -142,7 +142,7 @@ def test_adaptive_step_size_follows_the_kl():
 
     config = PPOConfig(lr_schedule="adaptive", learning_rate=1e-4, desired_kl=0.02)
     state = make_optimizer(config, 10).init({"w": jnp.zeros(3)})
-    lr = lambda kl, s=state: float(learning_rate(adapt_learning_rate(s, jnp.float32(kl), config)))  # noqa: E731
+    lr = lambda kl, s=state: float(learning_rate(adapt_learning_rate(s, jnp.float32(kl), config)))
     assert lr(0.05) == pytest.approx(1e-4 / 1.5) and lr(0.005) == pytest.approx(1.5e-4) and lr(0.02) == pytest.approx(1e-4)
     for _ in range(40):
         state = adapt_learning_rate(state, jnp.float32(1.0), config)

@@ -14,11 +14,12 @@ name of its own.
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 from pathlib import Path
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 """The bundled configs (package data: `physanim_jax/configs/`, installed with the package)."""
 
 USER_CONFIG_DIR = Path("configs")
@@ -29,8 +30,8 @@ def _task(cfg) -> float:
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
-    from physanim_jax.checkpoints import CheckpointError, quiet_teardown
-    from physanim_jax.rig import RigImportError
+    from physanim_jax.checkpoints import quiet_teardown
+    from physanim_jax.play.render import make_checkpoint_render
     from physanim_jax.train.config import TrainConfig, from_dict
     from physanim_jax.train.loop import TrainingDiverged, train
 
@@ -40,8 +41,8 @@ def _task(cfg) -> float:
         # Inside the try: a value the dataclass refuses (an unknown reward, say) is the same one line.
         config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
         claim_run_folder(run_dir, hydra_config.job.override_dirname)
-        result = train(config, run_dir)
-    except (RigImportError, CheckpointError, OSError, ValueError, TrainingDiverged) as e:
+        result = train(config, run_dir, make_render=make_checkpoint_render)
+    except (OSError, ValueError, TrainingDiverged) as e:  # bad input: a PhysanimError is a ValueError
         # The same one line and exit status as every other command, not Hydra's traceback.
         quiet_teardown()
         discard_failed_start(run_dir)
@@ -210,10 +211,10 @@ def field_docs(cls) -> dict[str, str]:
 
     docs: dict[str, str] = {}
     body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
-    for field, doc in zip(body, body[1:]):
-        if isinstance(field, ast.AnnAssign) and isinstance(field.target, ast.Name) and isinstance(doc, ast.Expr):
-            if isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str):
-                docs[field.target.id] = " ".join(doc.value.value.split())
+    for field, doc in itertools.pairwise(body):
+        named = isinstance(field, ast.AnnAssign) and isinstance(field.target, ast.Name)
+        if named and isinstance(doc, ast.Expr) and isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str):
+            docs[field.target.id] = " ".join(doc.value.value.split())
     return docs
 
 
@@ -315,7 +316,7 @@ def refuse_hydra_keys(folder: Path) -> None:
     for path in sorted(p for p in folder.rglob("*") if p.suffix in (".yaml", ".yml")):
         rel = path.relative_to(folder)
         text = path.read_text(encoding="utf-8", errors="replace")
-        package = re.search(r"^#\s*@package\s+(\S+)", text, re.M)
+        package = re.search(r"^#\s*@package\s+(\S+)", text, re.MULTILINE)
         body = re.sub(r"#.*", "", text)
         into_hydra = package is not None and re.match(r"(_global_\.)?hydra\b", package.group(1))
         if rel.parts[0] == "hydra" or into_hydra or re.search(r"\bhydra\s*[:/]", body):

@@ -4,14 +4,14 @@ import json
 
 import numpy as np
 import pytest
+from shared_data import DATA
 
 from physanim_jax.cli import main
 from physanim_jax.env import EnvConfig
-from physanim_jax.retarget.preview import preview, write_preview
+from physanim_jax.play.preview import preview, write_preview
 from physanim_jax.rig import load
 from physanim_jax.train.config import RigSource, TrainConfig
 from physanim_jax.train.loop import load_source, make_env
-from shared_data import DATA
 
 DEEPMIMIC = str(DATA / "deepmimic/humanoid3d.txt")
 CLIPS = [str(DATA / f"deepmimic/motions/{c}.txt") for c in ("humanoid3d_walk", "walker_turn_left0")]
@@ -45,7 +45,7 @@ def test_each_rig_writer_takes_the_first_episode(matching, suffix, tmp_path):
     (written,) = write_preview(matching, out)
     assert written == out and out.stat().st_size > 0
     if suffix == ".bvh":  # read back on the original rig: the episode's frames, at the control rate
-        rig, (motion,) = load(out)
+        _rig, (motion,) = load(out)
         assert motion.num_frames == matching.frames.qpos.shape[0] and motion.fps == pytest.approx(30.0)
         root = matching.frames.qpos[:, 0, :2]
         assert np.abs(motion.translations[:, 0, :2] - root).max() < 0.05  # the root's path (joint vs body origin)

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from physanim_jax.retarget.play import PlayResult
+    from physanim_jax.play.rollout import PlayResult
 
 
 def _renderer(model, width: int, height: int):
@@ -203,7 +203,7 @@ def write_video(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
     import imageio_ffmpeg
 
     # yuv420p (what every player decodes) needs even sizes: pad by one row / column.
-    t, h, w, _ = frames.shape
+    _t, h, w, _ = frames.shape
     frames = np.pad(frames, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)), mode="edge")
     tmp = out.with_name(f".{out.name}.partial.mp4")
     try:
@@ -220,3 +220,35 @@ def write_video(frames: np.ndarray, fps: float, out: str | os.PathLike) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return out
+
+
+RENDER_FRAMES = 6
+"""Frames in a checkpoint's render strip (evenly spaced over `render_seconds`)."""
+
+
+def make_checkpoint_render(env, networks, exp):
+    """`render(state) -> image [RENDER_FRAMES * 120, 320, 3] uint8`: the policy from the first
+    clip's first frame for `exp.render_seconds`, a column of frames (reference left, simulation
+    right) for TensorBoard; None when `render_seconds` is 0. Raises RuntimeError without
+    offscreen OpenGL. The episode is compiled once. `train.loop.RenderHook`: the app hands it to
+    training."""
+    if exp.render_seconds <= 0:
+        return None
+    import jax
+    import jax.numpy as jnp
+
+    from physanim_jax.kinematic.clips import PlaybackState
+    from physanim_jax.play.rollout import make_episode, play_result
+
+    dt = env.control_dt
+    steps = max(int(round(exp.render_seconds / dt)), 1)
+    episode = make_episode(env, networks, steps)
+    start = PlaybackState(jnp.int32(0), jnp.int32(0), jnp.zeros(3, jnp.float32))
+    pick = np.linspace(0, steps, RENDER_FRAMES).round().astype(int)
+
+    def render(state) -> np.ndarray:
+        sim, ref, failed = jax.device_get(episode(state.params, state.normalizer, start, jax.random.key(exp.seed), None))
+        result = play_result(env.ragdoll, sim, ref, failed, 1.0 / dt, env.clip_names[0])
+        return np.concatenate(list(render_frames(result, 160, 120, frames=pick)), axis=0)
+
+    return render

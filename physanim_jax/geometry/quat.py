@@ -2,8 +2,8 @@
 
 Every quaternion here is (w, x, y, z), MuJoCo's order, and broadcasts over leading
 axes. Formats with another order (USD's numpy view, glTF, scipy) are converted at the
-importer boundary, never in between. `mul`, `conj` and `rotate` also take JAX arrays (and
-tracers), so device code uses the same functions.
+importer boundary, never in between. `mul`, `conj`, `rotate`, `yaw`, `exp` and `log` also
+take JAX arrays (and tracers), so device code uses the same functions.
 """
 
 from __future__ import annotations
@@ -11,6 +11,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+
+def array_module(*arrays):
+    """jax.numpy if any argument is a JAX array or tracer, else NumPy (dtypes left as given)."""
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
 
 
 def _xp(*arrays):
@@ -114,11 +119,29 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     return normalize(q)
 
 
-def wrap_angle(a: np.ndarray, centre: np.ndarray | float = 0.0, period: float = 2.0 * np.pi) -> np.ndarray:
-    """Angles shifted by multiples of `period` (2 pi: radians; 360 for degrees) into
-    [centre - period / 2, centre + period / 2)."""
-    half = 0.5 * period
-    return centre + np.mod(np.asarray(a) - centre + half, period) - half
+def yaw(q):
+    """Heading about world Z (rad) of (w, x, y, z) quaternions [..., 4]."""
+    xp = array_module(q)
+    w, x, y, z = (q[..., i] for i in range(4))
+    return xp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def exp(r):
+    """The unit quaternion of a rotation vector r [3] (axis times angle)."""
+    xp = array_module(r)
+    angle = xp.linalg.norm(r)
+    safe = xp.where(angle < 1e-8, 1.0, angle)
+    s = xp.where(angle < 1e-8, 0.5, xp.sin(0.5 * safe) / safe)
+    return xp.concatenate([xp.cos(0.5 * angle)[None], s * r])
+
+
+def log(q):
+    """The rotation vector [3] of a unit quaternion [4], the short way round."""
+    xp = array_module(q)
+    q = xp.where(q[0] < 0.0, -q, q)
+    s = xp.linalg.norm(q[1:])
+    safe = xp.where(s < 1e-8, 1.0, s)
+    return xp.where(s < 1e-8, 2.0 * q[1:], q[1:] * (2.0 * xp.arctan2(s, q[0]) / safe))
 
 
 def angle(q: np.ndarray) -> np.ndarray:

@@ -42,7 +42,7 @@ def test_gif_and_mp4_hold_the_same_frames(tmp_path):
     import imageio_ffmpeg
     from PIL import Image
 
-    from physanim_jax.retarget.render import write_video
+    from physanim_jax.play.render import write_video
 
     frames = np.zeros((12, 33, 47, 3), np.uint8)  # odd sizes: the MP4 pads them even
     frames[:, :, :, 0] = np.arange(12, dtype=np.uint8)[:, None, None] * 20
@@ -65,7 +65,7 @@ def test_gif_and_mp4_hold_the_same_frames(tmp_path):
 
 
 def test_gif_delays_add_up_to_the_clip():
-    from physanim_jax.retarget.render import gif_timing
+    from physanim_jax.play.render import gif_timing
 
     for fps, n in ((30.0, 300), (60.0, 91), (24.0, 50), (10.0, 7), (120.0, 1000)):
         kept, delays = gif_timing(n, fps)
@@ -74,7 +74,7 @@ def test_gif_delays_add_up_to_the_clip():
 
 
 def test_a_cyclic_clip_renders_several_loops():
-    from physanim_jax.retarget.play import default_duration
+    from physanim_jax.play.rollout import default_duration
     from physanim_jax.rig import load
 
     _, (walk,) = load(DATA / "deepmimic/humanoid3d.txt", [DATA / "deepmimic/motions/humanoid3d_walk.txt"])

@@ -18,7 +18,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from physanim_jax.env.drecon import DReConEnv
-from physanim_jax.checkpoints.policy import LoadedPolicy
 from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.kinematic.joystick import JoystickScript, load_joystick
 from physanim_jax.ragdoll.builder import Ragdoll
@@ -26,6 +25,7 @@ from physanim_jax.ragdoll.mapping import qpos_to_motion
 from physanim_jax.rig.loaders import check_same_rig, load
 from physanim_jax.rig.skeleton import Motion, Rig, motion_fk
 from physanim_jax.train.networks import make_policy
+from physanim_jax.train.policy import LoadedPolicy
 
 
 class PlayResult(NamedTuple):

@@ -20,7 +20,7 @@ from physanim_jax.assets import ASSETS
 from physanim_jax.io import strict_json
 
 if TYPE_CHECKING:
-    from physanim_jax.retarget.play import PlayResult
+    from physanim_jax.play.rollout import PlayResult
 
 VIEWER = ASSETS / "viewer"
 GEOM_KINDS = {2: "sphere", 3: "capsule", 6: "box"}

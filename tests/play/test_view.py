@@ -38,7 +38,7 @@ def page(trained_run, tmp_path_factory):
 
 def embedded(page) -> dict:
     text = page.read_text(encoding="utf-8")
-    return json.loads(re.search(r'<script type="application/json" id="data">(.*?)</script>', text, re.S).group(1))
+    return json.loads(re.search(r'<script type="application/json" id="data">(.*?)</script>', text, re.DOTALL).group(1))
 
 
 def test_the_page_holds_everything_it_draws(page):
@@ -82,7 +82,7 @@ def test_the_page_draws_offline_in_chromium(page, tmp_path):
 def test_undefined_figures_reach_the_page_as_null():
     import json
 
-    from physanim_jax.retarget.view import _script_json
+    from physanim_jax.play.view import _script_json
 
     text = _script_json({"error": [0.01, float("nan"), float("inf")]})
     assert json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} is not JSON")) == {"error": [0.01, None, None]}

@@ -7,12 +7,12 @@ import io
 
 import numpy as np
 import pytest
+from tensorboard_files import tensorboard_events
 
-from physanim_jax.checkpoints.policy import load_policy
+from physanim_jax.play.render import RENDER_FRAMES, make_checkpoint_render
 from physanim_jax.train.config import ExperimentConfig
-from physanim_jax.train.loop import RENDER_FRAMES, make_checkpoint_render
 from physanim_jax.train.metrics import MetricsLogger
-from test_metrics import tensorboard_events
+from physanim_jax.train.policy import load_policy
 
 
 def tensorboard_images(run_dir) -> dict:

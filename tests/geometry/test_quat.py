@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from physanim_jax.rig import quat
+from physanim_jax.geometry import quat
 
 
 def random_quats(n: int, seed: int) -> np.ndarray:

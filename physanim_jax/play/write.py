@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 
 from physanim_jax.io import atomic_write_text
-from physanim_jax.retarget.play import PlayResult
+from physanim_jax.play.rollout import PlayResult
 from physanim_jax.rig.gltf import WRITE_SUFFIXES as GLTF_SUFFIXES
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd")  # usd.WRITE_SUFFIXES, not imported: pxr loads slowly

@@ -3,7 +3,7 @@
 `preview(env, ...)` runs the env's reference character (`DReConEnv.controller`) on a scripted or
 random joystick and reports how well it follows it (`kinematic.steering`); `write_preview` puts
 the first episode on the original rig: the HTML viewer of `physanim view` (reference only, the
-command velocity error as its curve) or any rig writer (`retarget.write.write_tracks`). What a
+command velocity error as its curve) or any rig writer (`play.write.write_tracks`). What a
 user sees here is what a policy would be trained to track.
 """
 
@@ -19,8 +19,8 @@ import numpy as np
 
 from physanim_jax.kinematic import steering
 from physanim_jax.kinematic.joystick import load_joystick
+from physanim_jax.play.write import SUFFIXES, check_output, write_tracks
 from physanim_jax.ragdoll.mapping import qpos_to_motion
-from physanim_jax.retarget.write import SUFFIXES, check_output, write_tracks
 
 HTML_SUFFIXES = (".html", ".htm")
 DEFAULT_SECONDS = 30.0
@@ -72,7 +72,7 @@ def preview(env, joystick: str | os.PathLike | None = None, duration: float | No
 
 def write_preview(result: Preview, out: str | os.PathLike) -> list[Path]:
     """Write the first episode of `result` at `out` (see `check_preview`); the paths written."""
-    from physanim_jax.retarget.play import PlayResult
+    from physanim_jax.play.rollout import PlayResult
 
     out = check_preview(out)
     env, dt = result.env, result.env.control_dt
@@ -81,7 +81,7 @@ def write_preview(result: Preview, out: str | os.PathLike) -> list[Path]:
     motion = qpos_to_motion(env.ragdoll, qpos, 1.0 / dt, name=name)
     if out.suffix.lower() not in HTML_SUFFIXES:
         return write_tracks(env.ragdoll.rig, {"reference": motion}, out)
-    from physanim_jax.retarget.view import write_view
+    from physanim_jax.play.view import write_view
 
     velocity, _ = steering.root_velocity(result.frames, dt)
     error = np.nan_to_num(np.linalg.norm(velocity[:, 0] - result.frames.desired[:, 0], axis=-1))

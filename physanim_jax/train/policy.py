@@ -11,7 +11,7 @@ from typing import Any, NamedTuple
 import jax
 
 from physanim_jax.character import Character
-from physanim_jax.checkpoints.store import CheckpointError, Checkpointer
+from physanim_jax.checkpoints.store import Checkpointer, CheckpointError
 from physanim_jax.kinematic.controllers import state_machine_of
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.train import normalizer

@@ -13,14 +13,15 @@ from shared_data import DATA
 
 from physanim_jax.checkpoints import CheckpointError
 from physanim_jax.cli import main
-from physanim_jax.checkpoints.policy import load_policy
+from physanim_jax.geometry import quat
+from physanim_jax.play.rollout import PlayResult, load_motions_for, play
+from physanim_jax.play.write import write_result
 from physanim_jax.ragdoll.mapping import motion_to_qpos, qpos_to_motion
-from physanim_jax.rig import RigImportError, load, quat
+from physanim_jax.rig import RigImportError, load
 from physanim_jax.rig.bvh import load_bvh
 from physanim_jax.rig.gltf import load_gltf
 from physanim_jax.rig.usd import load_usd
-from physanim_jax.retarget.play import PlayResult, load_motions_for, play
-from physanim_jax.retarget.write import write_result
+from physanim_jax.train.policy import load_policy
 
 
 @pytest.fixture(scope="module")
@@ -193,7 +194,7 @@ def test_a_motion_of_another_rig_is_refused(policy):
 def test_a_corrupted_step_folder_names_itself(trained_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(trained_run, run)
-    step = sorted(p for p in (run / "checkpoints").iterdir() if p.name.isdigit())[-1]
+    step = max(p for p in (run / "checkpoints").iterdir() if p.name.isdigit())
     for p in (step / "state").rglob("*"):
         if p.is_file() and "metadata" not in p.name:
             p.write_bytes(b"\0" * 64)

@@ -1,0 +1,1 @@
+"""Geometry: quaternions (`quat`, the one rotation convention) and planar root offsets (`planar`)."""
