@@ -156,8 +156,7 @@ class EnvConfig:
     motor: str = "residual"
     """"absolute": PD target = midpoint + y * half range (the paper's); "residual": target =
     reference + y * residual_scale (DReCon's feedback: zero action already tracks the pose, the
-    policy learns the corrections; measured here, zero action scores 1.94 reward/step against
-    1.20, and residual at 0.65M steps matched absolute at 4M)."""
+    policy learns the corrections; the README's defaults table has the comparison)."""
     velocity_feedforward: bool = False
     """Servo damping relative to the reference's joint velocities, kd (qdot_ref - qdot), instead of
     MuJoCo's plain -kd qdot (which drags every motion the reference makes)."""
@@ -173,8 +172,7 @@ class EnvConfig:
     """Termination function (see `physanim_jax.env.termination.TERMINATIONS`)."""
     max_head_distance: float = 0.3
     """End the episode when the simulated head is farther than this (m) from the reference's.
-    DReCon's 1 m spends about 30% of the samples falling; 0.3 m cut the position error from
-    17-18 to 12-14 cm at equal steps on the DeepMimic walk and learned as fast as 0.5 m."""
+    DReCon's 1 m spends many samples falling (the README's defaults table has the comparison)."""
     pushed_head_distance: float = 1.0
     """The head distance that ends an episode for `push_slack_seconds` after a push (training's
     or evaluation's): a hit moves the character off its reference's path (evaluation's 100 N

@@ -33,8 +33,8 @@ class RewardConfig:
     """r_drift = exp(-drift_scale * |horizontal world COM distance|^2): 0.93 at 6 cm, 0.17 at 30 cm."""
     drift_weight: float = 1.0
     """w: DReCon's four terms compare each character in its own frame, so nothing rewards staying
-    where the reference is, and the world error is mostly drift (CMU walk, 120 min: 6.2 of 8.8 cm
-    mean position error). 0 gives the paper's reward."""
+    where the reference is, and without it the world error is mostly drift (the README's
+    tracking results). 0 gives the paper's reward."""
     fall_offset: float = 1.3
     """E_fall = clamp(fall_offset - fall_slope * d_head^2, 0, 1)."""
     fall_slope: float = 1.4

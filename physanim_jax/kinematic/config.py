@@ -90,7 +90,7 @@ class MatchingConfig:
     """Keep planted feet planted: each step the character moves back, rigidly, by how far the
     point a planted foot stands on slid (`kinematic.feet`). Inertialization offsets decaying,
     the kept root velocity offset of a transition and the warps otherwise skate the stance foot
-    (DeepMimic set, random joystick: 37 cm/s against the clips' own 5)."""
+    (the README's steering figures)."""
     continuing_bias: float = 2.0
     """Cost taken off the playing frame's in a search (Unreal's continuing pose cost bias): a
     jump must win by more than this. Without it two near-identical clips (our two straight
