@@ -203,3 +203,14 @@ def test_flavor_is_flavour():
 def test_a_misspelt_ragdoll_key_says_did_you_mean(capsys):
     assert main(["ragdoll", "ragdoll.dof_treshold_deg=3"]) == 2
     assert "unknown key ragdoll.dof_treshold_deg; did you mean ragdoll.dof_threshold_deg?" in capsys.readouterr().err
+
+
+def test_the_export_flavours_offered_are_the_exporters():
+    """`--flavour`'s choices are written out (the parser must not import ONNX for `--help`):
+    they are `onnx_policy.GRAPH_IO`'s, the one table of flavours."""
+    from physanim_jax.cli import make_parser
+    from physanim_jax.export.onnx_policy import GRAPH_IO
+
+    sub = next(a for a in make_parser()._actions if a.dest == "command").choices["export"]
+    flavour = next(a for a in sub._actions if a.dest == "flavour")
+    assert tuple(flavour.choices) == tuple(GRAPH_IO)

@@ -18,10 +18,9 @@ from pathlib import Path
 
 from physanim_jax.io import atomic_write_text
 from physanim_jax.play.rollout import PlayResult
-from physanim_jax.rig.gltf import WRITE_SUFFIXES as GLTF_SUFFIXES
+from physanim_jax.rig.formats import WRITE_SUFFIXES
 
-USD_SUFFIXES = (".usda", ".usdc", ".usd")  # usd.WRITE_SUFFIXES, not imported: pxr loads slowly
-SUFFIXES = (".bvh", *USD_SUFFIXES, *GLTF_SUFFIXES)
+SUFFIXES = tuple(s for suffixes in WRITE_SUFFIXES.values() for s in suffixes)
 
 
 def check_output(out: str | os.PathLike) -> Path:
@@ -68,12 +67,12 @@ def write_tracks(rig, tracks: dict, out: str | os.PathLike, extra: dict | None =
     every track (USD: `extra`'s time-sampled attributes per track), or BVH, which holds one
     skeleton: the first track at OUT, each other at OUT_<name>.bvh. The paths written."""
     out = check_output(out)
-    if out.suffix.lower() in USD_SUFFIXES:
+    if out.suffix.lower() in WRITE_SUFFIXES["usd"]:
         from physanim_jax.rig.usd import save_usd
 
         save_usd(rig, tracks, out, extra=extra or {})
         return [out]
-    if out.suffix.lower() in GLTF_SUFFIXES:
+    if out.suffix.lower() in WRITE_SUFFIXES["gltf"]:
         from physanim_jax.rig.gltf import save_gltf
 
         save_gltf(rig, tracks, out, source=gltf_source(rig))

@@ -40,6 +40,7 @@ import numpy as np
 
 from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_open
+from physanim_jax.rig import formats
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
@@ -801,7 +802,7 @@ def _read_motion(
 
 # --- writer ------------------------------------------------------------------------------
 
-WRITE_SUFFIXES = (".glb", ".gltf")
+WRITE_SUFFIXES = formats.WRITE_SUFFIXES["gltf"]
 
 
 class _Base(NamedTuple):

@@ -2,51 +2,33 @@
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Sequence
 
 import numpy as np
 
+from physanim_jax.rig.formats import MULTI_CLIP_READERS, READ_SUFFIXES
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, name_list
-
-USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
-GLTF_SUFFIXES = (".glb", ".gltf")
 
 
 def detect_format(path: str | os.PathLike) -> str:
-    """"bvh", "usd", "fbx", "gltf" or "deepmimic" from the suffix."""
+    """The format (`formats.READ_SUFFIXES`: "bvh", "usd", "fbx", "gltf" or "deepmimic") from the suffix."""
     path = str(path)
     suffix = os.path.splitext(path)[1].lower()
-    if suffix == ".bvh":
-        return "bvh"
-    if suffix in USD_SUFFIXES:
-        return "usd"
-    if suffix == ".fbx":
-        return "fbx"
-    if suffix in GLTF_SUFFIXES:
-        return "gltf"
-    if suffix in (".txt", ".json"):
-        return "deepmimic"
-    raise RigImportError(
-        path, f"unknown rig format {suffix!r}; expected .bvh, {', '.join(USD_SUFFIXES)}, .fbx, {', '.join(GLTF_SUFFIXES)} or a DeepMimic .txt"
-    )
+    for name, suffixes in READ_SUFFIXES.items():
+        if suffix in suffixes:
+            return name
+    listed = [", ".join(READ_SUFFIXES[f]) for f in ("bvh", "usd", "fbx", "gltf")]
+    raise RigImportError(path, f"unknown rig format {suffix!r}; expected {', '.join(listed)} or a DeepMimic .txt")
 
 
 def _loader(fmt: str, path: str | os.PathLike):
     """The `load_<format>(path, scale=...) -> (rig, motions)` reader of a multi-clip format."""
-    if fmt == "usd":
-        from physanim_jax.rig.usd import load_usd
-
-        return load_usd
-    if fmt == "fbx":
-        from physanim_jax.rig.fbx import load_fbx
-
-        return load_fbx
-    if fmt == "gltf":
-        from physanim_jax.rig.gltf import load_gltf
-
-        return load_gltf
-    raise RigImportError(path, f"a {fmt} file cannot add clips to a USD, FBX or glTF rig; pass clips in one of those formats")
+    if fmt not in MULTI_CLIP_READERS:
+        raise RigImportError(path, f"a {fmt} file cannot add clips to a USD, FBX or glTF rig; pass clips in one of those formats")
+    module, reader = MULTI_CLIP_READERS[fmt]
+    return getattr(importlib.import_module(module), reader)
 
 
 def is_deepmimic_motion(path: str | os.PathLike) -> bool:
@@ -87,7 +69,7 @@ def load(rig_path: str | os.PathLike, motion_paths: Sequence[str | os.PathLike] 
             other_rig, m = bvh.load_bvh(p, scale=rig.source_info["scale"])
             check_same_rig(rig, other_rig, p)
             motions.append(m)
-    elif fmt in ("usd", "fbx", "gltf"):
+    elif fmt in MULTI_CLIP_READERS:
         read = _loader(fmt, rig_path)
         rig, motions = read(rig_path, scale=scale)
         for p in motion_paths:

@@ -30,6 +30,7 @@ from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 from physanim_jax.errors import one_line
 from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_path
+from physanim_jax.rig import formats
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
@@ -397,7 +398,7 @@ def _read_motion(anim, skel, tokens, parents, rest_local, tcps, path) -> tuple[M
 
 # --- writer ------------------------------------------------------------------------------
 
-WRITE_SUFFIXES = (".usda", ".usdc", ".usd")
+WRITE_SUFFIXES = formats.WRITE_SUFFIXES["usd"]
 
 
 def save_usd(

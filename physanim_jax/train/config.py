@@ -29,6 +29,7 @@ from physanim_jax.checks import (
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.ragdoll.config import RagdollConfig
 from physanim_jax.train.activations import ACTIVATIONS as ACTIVATION_TABLE
+from physanim_jax.train.schedules import LR_SCHEDULES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,8 +146,8 @@ class PPOConfig:
             raise ValueError(
                 f"num_envs x unroll_length ({self.batch_size}) must be divisible by num_minibatches ({self.num_minibatches})"
             )
-        if self.lr_schedule not in ("linear", "constant", "adaptive"):
-            raise ValueError(f"lr_schedule must be 'linear', 'constant' or 'adaptive', got {self.lr_schedule!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}")
         if self.activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {self.activation!r}")
 

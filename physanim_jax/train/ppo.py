@@ -28,6 +28,7 @@ from physanim_jax.env.wrappers import AutoReset, Batched
 from physanim_jax.train import losses, normalizer
 from physanim_jax.train import networks as nets
 from physanim_jax.train.config import PPOConfig
+from physanim_jax.train.schedules import LR_SCHEDULES
 
 
 class TrainState(struct.PyTreeNode):
@@ -80,10 +81,7 @@ def make_optimizer(config: PPOConfig, num_iterations: int) -> optax.GradientTran
     """Global-norm clipping then Adam, with the configured learning-rate schedule; the step size
     is an injected hyperparameter (`learning_rate`), so it is logged and "adaptive" can set it."""
     num_updates = max(num_iterations * config.num_epochs * config.num_minibatches, 1)
-    if config.lr_schedule == "linear":
-        lr = optax.linear_schedule(config.learning_rate, 0.0, num_updates)
-    else:
-        lr = config.learning_rate
+    lr = LR_SCHEDULES[config.lr_schedule].step_size(config.learning_rate, num_updates)
     return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.inject_hyperparams(optax.adam)(lr, eps=1e-5))
 
 
@@ -184,7 +182,7 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     def sgd_step(carry, batch: losses.Batch):
         params, opt_state, norm = carry
         grads, metrics = jax.grad(losses.ppo_loss, has_aux=True)(params, norm, batch, networks, config)
-        if config.lr_schedule == "adaptive":
+        if LR_SCHEDULES[config.lr_schedule].adapts:
             opt_state = adapt_learning_rate(opt_state, metrics["loss/approx_kl"], config)
         metrics = metrics | {"policy/learning_rate": learning_rate(opt_state)}  # the mean over the iteration's steps is logged
         updates, opt_state = optimizer.update(grads, opt_state, params)
