@@ -85,11 +85,14 @@ class FailureStartConfig:
     (clip, bin), exponentially smoothed counts of the control steps spent there and of the
     failures there; a reset draws its bin from (1 - uniform_share) x the failure rates (each
     also lifting the bin before it by `lookback`), normalised, + uniform_share x the uniform
-    start, and its frame uniformly in the bin (`env.starts`). Clip playback only."""
+    start, and its frame uniformly in the bin (`env.starts`). Clip playback only: the other
+    controllers blend and warp, so their poses are no clip's frames to bin, and start as their
+    own reset says."""
 
-    enabled: bool = False
-    """Off by default: not yet shown to help here (the uniform random start, as DeepMimic's, is
-    what the measured recipe used). Off leaves the uniform start and the whole run bit-identical."""
+    enabled: bool = True
+    """On by default: on the pushed DeepMimic walk it reached 88% push survival at 100 N by
+    12.3M steps against 78% by 12.7M with uniform starts (the README's results). Off: the
+    uniform start (DeepMimic's reference state initialisation)."""
     bin_seconds: float = 1.0
     """Width of a start bin (BeyondMimic: one second of motion), so a 1 s walk cycle is one bin
     and an 8 s clip eight."""
@@ -215,5 +218,3 @@ class EnvConfig:
         check_fields(self, "env", ENV_RANGES)
         if not 0.0 < self.action_smoothing <= 1.0:
             raise ValueError("action_smoothing (beta) must be in (0, 1]")
-        if self.failure_starts.enabled and self.kinematic != "playback":
-            raise ValueError(f"env.failure_starts needs env.kinematic=playback (it reads the clip frame each step), got {self.kinematic!r}")

@@ -105,10 +105,9 @@ class DReConEnv:
         """How far (m) the reference may be from the simulated root (`EnvConfig.reference_leash`;
         0: never moved)."""
         self.start_sampler = None
-        """The failure-weighted start distribution (`starts.StartSampler`; None: uniform starts)."""
-        if config.failure_starts.enabled:
-            if self.controller.clip_frame is None:
-                raise ValueError("env.failure_starts needs a controller that plays clip frames as they are (clip playback)")
+        """The failure-weighted start distribution (`starts.StartSampler`; None: off, or a
+        controller that plays no clip frames as they are, which starts as its reset says)."""
+        if config.failure_starts.enabled and self.controller.clip_frame is not None:
             self.start_sampler = StartSampler(self.library, config.failure_starts)
         self.feedforward_gain = jnp.asarray(ragdoll.kd / ragdoll.kp, jnp.float32)
         # The limits MuJoCo clamps ctrl to (the MJCF's six-digit values; actuators in hinge order),

@@ -66,8 +66,15 @@ def test_draws_and_resets_start_in_the_weighted_bin(env):
     np.testing.assert_allclose(np.asarray(states.physics.qpos), np.asarray(env.library.qpos[0, np.asarray(states.reference.frame)]), atol=1e-6)
 
 
-def test_failure_starts_need_clip_playback():
-    with pytest.raises(ValueError, match="failure_starts needs env.kinematic=playback"):
-        EnvConfig(kinematic="motion_matching", failure_starts=FailureStartConfig(enabled=True))
+def test_failure_starts_are_clip_playbacks_alone(cmu_character):
+    """On by default; a controller whose poses are no clip frames (a blend: here clip playback
+    with its table lookup taken away) starts as its own reset says."""
+    from physanim_jax.kinematic import make_clip_playback
+
+    assert EnvConfig().failure_starts.enabled and EnvConfig(kinematic="motion_matching").failure_starts.enabled
+    config = EnvConfig(physics="mujoco", physics_threads=1)
+    assert DReConEnv(*cmu_character, config).start_sampler is not None
+    blending = DReConEnv(*cmu_character, config, controller=lambda lib: make_clip_playback(lib)._replace(clip_frame=None))
+    assert blending.start_sampler is None
     with pytest.raises(ValueError, match="uniform_share"):
         FailureStartConfig(uniform_share=1.5)
