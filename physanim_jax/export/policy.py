@@ -38,8 +38,8 @@ def export_policy(
         policy.params, policy.normalizer, policy.config.ppo, flavour, name=policy.ragdoll.rig.name, metadata=onnx_metadata(policy.character)
     )
     data = model.SerializeToString()
-    c = policy.config
-    sidecar = make_sidecar(policy.ragdoll, policy.character, c.env, c.ppo, out.name, hashlib.sha256(data).hexdigest(), flavour, policy.step)
+    env = policy.make_env()
+    sidecar = make_sidecar(env, policy.character, policy.config.ppo, out.name, hashlib.sha256(data).hexdigest(), flavour, policy.step)
     side = out.with_suffix(".json")
     for target in (out, side):
         if target.is_dir():
@@ -51,7 +51,7 @@ def export_policy(
         Path(side_tmp).write_text(json.dumps(sidecar, indent=1) + "\n", encoding="utf-8")
         onnx.checker.check_model(model_tmp)
     if vectors is not None:
-        table = make_vectors(policy, steps=vector_steps, model_sha256=hashlib.sha256(data).hexdigest())
+        table = make_vectors(policy, env, steps=vector_steps, model_sha256=hashlib.sha256(data).hexdigest())
         with atomic_path(vectors) as tmp:
             Path(tmp).write_text(json.dumps(table) + "\n", encoding="utf-8")
     return out, side

@@ -16,11 +16,12 @@ import numpy as np
 
 from physanim_jax.character import Character
 from physanim_jax.env.config import EnvConfig
+from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.env.features import make_body_tables
 from physanim_jax.env.motors import MOTORS
 from physanim_jax.env.observations import FRAMES
 from physanim_jax.export.onnx_policy import GRAPH_IO
-from physanim_jax.kinematic.clips import ClipLibrary, make_clip_library
+from physanim_jax.kinematic.clips import ClipLibrary
 from physanim_jax.kinematic.controllers import CONTROLLERS
 from physanim_jax.ragdoll.builder import COLLIDER_SIZES, Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
@@ -266,21 +267,19 @@ def schema() -> dict:
 
 
 def make_sidecar(
-    ragdoll: Ragdoll,
+    environment: DReConEnv,
     character: Character,
-    env: EnvConfig,
     ppo: PPOConfig,
     onnx_file: str,
     model_sha256: str,
     flavour: str,
     step: int,
 ) -> dict:
-    """The sidecar as a JSON-able dict (see the module doc); `model_sha256`: of the ONNX file's bytes."""
-    physics_dt = float(ragdoll.model.opt.timestep)  # the ragdoll's MJCF states the trained step
-    control_dt = physics_dt * env.substeps
-    # The env's own clip library (the same call `DReConEnv` makes), so the sidecar's frames are
-    # the ones the policy tracked.
-    library = make_clip_library(ragdoll, character.motions, control_dt, ground=env.ground_reference)
+    """The sidecar as a JSON-able dict (see the module doc) of the policy trained in
+    `environment` (its ragdoll, config, timing and clip library: the frames the policy tracked);
+    `model_sha256`: of the ONNX file's bytes."""
+    ragdoll, env, library = environment.ragdoll, environment.config, environment.library
+    physics_dt, control_dt = environment.physics_dt, environment.control_dt
     controller = CONTROLLERS[env.kinematic]
     topo = ragdoll.topology
     names = ragdoll.body_names
@@ -291,7 +290,7 @@ def make_sidecar(
     for h, (b, axis) in enumerate(zip(ragdoll.hinge_body, ragdoll.hinge_axis, strict=True)):
         dof = int(ragdoll.dof_adr[h])
         armature, kp, kd = float(model.dof_armature[dof]), float(ragdoll.kp[h]), float(ragdoll.kd[h])
-        lower, upper = (float(np.float32(x)) for x in model.actuator_ctrlrange[h])  # as the env uses them
+        lower, upper = float(environment.lower[h]), float(environment.upper[h])
         actions.append({
             "index": h,
             "joint": ragdoll.hinge_names[h],

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.export.sidecar import float32_decimals
 from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.train.networks import make_policy
@@ -72,12 +73,12 @@ def record_steps(policy: LoadedPolicy, env, clip: int, start_frame: int, steps: 
     return {"first": first, **rest}
 
 
-def make_vectors(policy: LoadedPolicy, clip: int = 0, start_frame: int = 0, steps: int = 60, model_sha256: str | None = None) -> dict:
+def make_vectors(policy: LoadedPolicy, env: DReConEnv | None = None, clip: int = 0, start_frame: int = 0, steps: int = 60, model_sha256: str | None = None) -> dict:
     """The test vectors as a JSON-able dict (see the module doc)."""
     check_steps(steps)
     if not 0 <= clip < len(policy.motions):
         raise ValueError(f"clip {clip} does not exist: there are {len(policy.motions)} clips")
-    env = policy.make_env()
+    env = policy.make_env() if env is None else env
     frames = int(env.library.num_frames[clip])
     if not 0 <= start_frame < frames - 1:
         raise ValueError(f"start frame {start_frame} is outside clip {clip}'s starts 0..{frames - 2}")
