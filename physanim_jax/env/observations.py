@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from physanim_jax.env.features import BodyTables, Features, to_character_frame
+from physanim_jax.kinematic.clips import NUM_FLAGS
 
 
 class Inputs(NamedTuple):
@@ -198,7 +199,7 @@ DRECON_TERMS = (
     Term("simulated_com_velocity", 3, None, "character", lambda x: _com_velocity(x.sim)),
     Term("com_velocity_difference", 3, None, "character", lambda x: _com_velocity(x.ref) - _com_velocity(x.sim)),
     Term("desired_horizontal_velocity", 2, None, "character", _desired),
-    Term("controller_flags", 2, None, "character", lambda x: x.flags),
+    Term("controller_flags", NUM_FLAGS, None, "character", lambda x: x.flags),
     Term("horizontal_velocity_difference", 2, None, "character", lambda x: _desired(x) - _com_velocity(x.sim)[:2]),
     PerBody((
         Term("position", 3, SIM, "character", lambda x: _body_positions(x.sim, x)),

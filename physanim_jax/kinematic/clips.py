@@ -172,6 +172,11 @@ def playback_pose(library: ClipLibrary, state: PlaybackState) -> tuple[jax.Array
     return qpos, qvel
 
 
+NUM_FLAGS = 2
+"""Width of a controller's flags (`KinematicController.flags`): two buttons (e.g. jump,
+backflip), as the paper's observation has them."""
+
+
 class KinematicController(NamedTuple):
     """The reference character's controller as pure JAX functions over its own state `S`.
 
@@ -183,7 +188,7 @@ class KinematicController(NamedTuple):
       step(S, inputs=None) -> S: one control step under `inputs` [I] (a joystick, one value per
       name of `inputs`), or its own random input when None (training);
       pose(S) -> (qpos, qvel); done(S) -> bool (the clip ended); desired_velocity(S) -> [2]
-      world; flags(S) -> [2].
+      world; flags(S) -> [NUM_FLAGS].
     inputs: the names of the input vector (host side; empty: the controller takes none).
     clip_frame: S -> PlaybackState when the pose is exactly that clip frame (clip playback), so
       the reference ragdoll's features are a table lookup; None (blends, inertialization): the
@@ -219,7 +224,7 @@ def make_clip_playback(library: ClipLibrary) -> KinematicController:
         pose=lambda state: playback_pose(library, state),
         done=lambda state: playback_done(library, state),
         desired_velocity=lambda state: playback_pose(library, state)[1][:2],
-        flags=lambda state: jnp.zeros(2, jnp.float32),
+        flags=lambda state: jnp.zeros(NUM_FLAGS, jnp.float32),
         clip_frame=lambda state: state,
         playing=lambda state: state,
     )

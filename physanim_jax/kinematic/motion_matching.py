@@ -45,6 +45,7 @@ from flax import struct
 from physanim_jax.batching import where_due
 from physanim_jax.geometry import planar, quat
 from physanim_jax.kinematic.clips import (
+    NUM_FLAGS,
     ClipLibrary,
     KinematicController,
     PlaybackState,
@@ -700,8 +701,8 @@ def matching_desired_velocity(db: MotionDatabase, state: MatchingState) -> jax.A
 
 
 def matching_flags(db: MotionDatabase, state: MatchingState) -> jax.Array:
-    """[2] zeros: locomotion has no discrete actions (jump, backflip) yet."""
-    return jnp.zeros(2, jnp.float32)
+    """[NUM_FLAGS] zeros: locomotion has no discrete actions (jump, backflip) yet."""
+    return jnp.zeros(NUM_FLAGS, jnp.float32)
 
 
 INPUTS = ("direction", "speed")

@@ -42,10 +42,16 @@ from flax import struct
 
 from physanim_jax.errors import PhysanimError
 from physanim_jax.geometry import planar, quat
-from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, playback_pose, translate_playback
+from physanim_jax.kinematic.clips import (
+    NUM_FLAGS,
+    ClipLibrary,
+    KinematicController,
+    PlaybackState,
+    playback_pose,
+    translate_playback,
+)
 from physanim_jax.rig.skeleton import short
 
-NUM_FLAGS = 2
 """Flags the observation holds (`env.observations`' "controller_flags" term)."""
 
 OPS = (None, ">", ">=", "<", "<=")
