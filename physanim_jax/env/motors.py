@@ -43,15 +43,35 @@ class Motor(NamedTuple):
 
     targets(y [N_act], reference [N_act], lower, upper, residual_scale) -> PD targets [N_act];
     initial_action(reference, lower, upper) -> the smoothed action a reset starts from, the one
-    whose targets are the reference pose; formula: `targets` as text (the sidecar's
-    action.targets, for an engine to re-implement)."""
+    whose targets are the reference pose; formula and initial_formula: the two as text (the
+    sidecar's action.targets and action.initial_action, for an engine to re-implement)."""
 
     targets: Callable[[jax.Array, jax.Array, jax.Array, jax.Array, float], jax.Array]
     initial_action: Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
     formula: str
+    initial_formula: str
 
 
 MOTORS = {
-    "absolute": Motor(absolute_targets, absolute_initial_action, "target = 0.5 * (lower + upper) + y * 0.5 * (upper - lower)"),
-    "residual": Motor(residual_targets, zero_initial_action, "target = clip(reference + residual_scale * y, lower, upper)"),
+    "absolute": Motor(
+        absolute_targets,
+        absolute_initial_action,
+        "target = 0.5 * (lower + upper) + y * 0.5 * (upper - lower)",
+        "y0 = clip((q_ref - 0.5 * (lower + upper)) / (0.5 * (upper - lower)), -1, 1), q_ref the start frame's"
+        " hinge angles (reference qpos at each action's joint): the smoothed action whose targets are the start pose",
+    ),
+    "residual": Motor(
+        residual_targets,
+        zero_initial_action,
+        "target = clip(reference + residual_scale * y, lower, upper)",
+        "y0 = 0 (residual targets are then the start pose)",
+    ),
 }
+
+SERVO_LAWS = {
+    False: "torque = clip(kp * (target - q) - kd * qdot, -force_limit, force_limit) (MuJoCo's position actuator)",
+    True: "torque = clip(kp * (target - q) + kd * (qdot_reference - qdot), -force_limit, force_limit)"
+    " (MuJoCo's position actuator with ctrl = target + kd / kp * qdot_reference)",
+}
+"""The servo law as text, by `EnvConfig.velocity_feedforward` (`DReConEnv.servo_controls`: the
+ctrl it hands MuJoCo's position actuators): the sidecar's action.servo."""

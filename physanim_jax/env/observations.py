@@ -65,13 +65,15 @@ class Term(NamedTuple):
 
     size: an int, or PER_HINGE; source: "simulated", "reference_minus_simulated", or None for
     the terms whose layout rows have never carried one (the sidecar's rows stay as they were);
-    frame: the frame its vectors are in."""
+    frame: the frame its vectors are in; definition: what it is, in terms of the sidecar's
+    observation.quantities (its observation.definitions, for an engine to re-implement)."""
 
     name: str
     size: int | str
     source: str | None
     frame: str
     fn: Callable[[Inputs], jax.Array]
+    definition: str
 
 
 class PerBody(NamedTuple):
@@ -195,32 +197,42 @@ SIM, REF_MINUS_SIM = "simulated", "reference_minus_simulated"
 
 DRECON_TERMS = (
     # DReCon's shared quantities carry no source in their rows (they never have).
-    Term("kinematic_com_velocity", 3, None, "character", lambda x: _com_velocity(x.ref)),
-    Term("simulated_com_velocity", 3, None, "character", lambda x: _com_velocity(x.sim)),
-    Term("com_velocity_difference", 3, None, "character", lambda x: _com_velocity(x.ref) - _com_velocity(x.sim)),
-    Term("desired_horizontal_velocity", 2, None, "character", _desired),
-    Term("controller_flags", NUM_FLAGS, None, "character", lambda x: x.flags),
-    Term("horizontal_velocity_difference", 2, None, "character", lambda x: _desired(x) - _com_velocity(x.sim)[:2]),
+    Term("kinematic_com_velocity", 3, None, "character", lambda x: _com_velocity(x.ref), "reference com_velocity in the reference character frame"),
+    Term("simulated_com_velocity", 3, None, "character", lambda x: _com_velocity(x.sim), "simulated com_velocity in the simulated character frame"),
+    Term("com_velocity_difference", 3, None, "character", lambda x: _com_velocity(x.ref) - _com_velocity(x.sim), "kinematic_com_velocity - simulated_com_velocity"),
+    Term("desired_horizontal_velocity", 2, None, "character", _desired, "(Y(ref heading)^T [desired_velocity, 0])[0:2]"),
+    Term("controller_flags", NUM_FLAGS, None, "character", lambda x: x.flags, "controller_flags"),
+    Term("horizontal_velocity_difference", 2, None, "character", lambda x: _desired(x) - _com_velocity(x.sim)[:2], "desired_horizontal_velocity - simulated_com_velocity[0:2]"),
     PerBody((
-        Term("position", 3, SIM, "character", lambda x: _body_positions(x.sim, x)),
-        Term("velocity", 3, SIM, "character", lambda x: _body_velocities(x.sim, x)),
-        Term("position_difference", 3, REF_MINUS_SIM, "character", _difference(_body_positions)),
-        Term("velocity_difference", 3, REF_MINUS_SIM, "character", _difference(_body_velocities)),
+        Term("position", 3, SIM, "character", lambda x: _body_positions(x.sim, x), "the body's body_position in the simulated character frame"),
+        Term("velocity", 3, SIM, "character", lambda x: _body_velocities(x.sim, x), "the body's body_velocity in the simulated character frame"),
+        Term("position_difference", 3, REF_MINUS_SIM, "character", _difference(_body_positions), "reference body_position in the reference frame - simulated body_position in the simulated frame"),
+        Term("velocity_difference", 3, REF_MINUS_SIM, "character", _difference(_body_velocities), "reference body_velocity in the reference frame - simulated body_velocity in the simulated frame"),
     )),
-    Term("previous_smoothed_actions", PER_HINGE, None, "action", lambda x: x.prev_action),
+    Term("previous_smoothed_actions", PER_HINGE, None, "action", lambda x: x.prev_action, "y, the smoothed action just applied (at the start: action.initial_action)"),
 )  # fmt: skip
 
 POSE_TERMS = (
-    Term("simulated_root_up", 3, SIM, "root", lambda x: x.sim.local_rot[0][2]),  # world z in the root's frame: R^T e_z
-    Term("simulated_root_height", 1, SIM, "world", lambda x: x.sim.body_pos[0, 2:3]),
-    Term("simulated_root_angular_velocity", 3, SIM, "character", lambda x: _velocity(x.sim, x.sim.root_ang_vel)),
-    Term("simulated_hinge_angles", PER_HINGE, SIM, "joint", lambda x: x.sim.hinge_pos),
-    Term("simulated_hinge_velocities", PER_HINGE, SIM, "joint", lambda x: x.sim.hinge_vel),
-    Term("hinge_angle_difference", PER_HINGE, REF_MINUS_SIM, "joint", lambda x: x.ref.hinge_pos - x.sim.hinge_pos),
+    Term("simulated_root_up", 3, SIM, "root", lambda x: x.sim.local_rot[0][2], "R_root^T [0, 0, 1] (world up in the simulated root's frame)"),  # world z in the root's frame: R^T e_z
+    Term("simulated_root_height", 1, SIM, "world", lambda x: x.sim.body_pos[0, 2:3], "simulated root body_position z"),
+    Term("simulated_root_angular_velocity", 3, SIM, "character", lambda x: _velocity(x.sim, x.sim.root_ang_vel), "simulated root_angular_velocity, rotated by Y(sim heading)^T"),
+    Term("simulated_hinge_angles", PER_HINGE, SIM, "joint", lambda x: x.sim.hinge_pos, "simulated hinge_angles"),
+    Term("simulated_hinge_velocities", PER_HINGE, SIM, "joint", lambda x: x.sim.hinge_vel, "simulated hinge_velocities"),
+    Term("hinge_angle_difference", PER_HINGE, REF_MINUS_SIM, "joint", lambda x: x.ref.hinge_pos - x.sim.hinge_pos, "reference hinge_angles - simulated hinge_angles"),
     # DReCon's differences compare each character in its own frame, which hides how far the
     # reference has walked away; these two say it, so the policy can close the gap.
-    Term("reference_com_offset", 3, REF_MINUS_SIM, "simulated_character", lambda x: to_character_frame(x.sim, x.ref.com, positions=True)),
-    Term("heading_difference", 2, REF_MINUS_SIM, "sin_cos", _heading_difference),
+    Term("reference_com_offset", 3, REF_MINUS_SIM, "simulated_character", lambda x: to_character_frame(x.sim, x.ref.com, positions=True), "Y(sim heading)^T (reference com - simulated com)"),
+    Term("heading_difference", 2, REF_MINUS_SIM, "sin_cos", _heading_difference, "[sin d, cos d], d = reference heading - simulated heading"),
 )  # fmt: skip
 
 OBSERVATIONS = {"drecon": Observation(DRECON_TERMS), "drecon_pose": Observation(DRECON_TERMS + POSE_TERMS)}
+
+
+def definitions() -> dict[str, str]:
+    """Every term's definition by name (a per-body term by its quantity's name), in the order
+    the observations list them: the sidecar's observation.definitions."""
+    out = {}
+    for observation in OBSERVATIONS.values():
+        for t in observation.terms:
+            out |= {q.name: q.definition for q in (t.terms if isinstance(t, PerBody) else (t,))}
+    return out

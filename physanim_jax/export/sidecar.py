@@ -18,8 +18,8 @@ from physanim_jax.character import Character
 from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.drecon import DReConEnv
 from physanim_jax.env.features import make_body_tables
-from physanim_jax.env.motors import MOTORS
-from physanim_jax.env.observations import FRAMES
+from physanim_jax.env.motors import MOTORS, SERVO_LAWS
+from physanim_jax.env.observations import FRAMES, definitions
 from physanim_jax.export.onnx_policy import GRAPH_IO
 from physanim_jax.kinematic.clips import ClipLibrary
 from physanim_jax.kinematic.controllers import CONTROLLERS
@@ -72,13 +72,6 @@ RIG_MAPPING = (
 SCHEMA = Path(__file__).with_name("sidecar.schema.json")
 """The sidecar's JSON Schema (draft 2020-12)."""
 
-SERVO_FORMULAS = {
-    False: "torque = clip(kp * (target - q) - kd * qdot, -force_limit, force_limit) (MuJoCo's position actuator)",
-    True: "torque = clip(kp * (target - q) + kd * (qdot_reference - qdot), -force_limit, force_limit)"
-    " (MuJoCo's position actuator with ctrl = target + kd / kp * qdot_reference)",
-}
-
-
 def _list(a) -> list:
     return [float(x) for x in a]
 
@@ -88,14 +81,6 @@ def float32_decimals(a) -> list:
     a cast to float32; about half the characters of their float64 expansions)."""
     return [float(np.format_float_positional(x, unique=True, trim="-")) for x in np.asarray(a, np.float32).reshape(-1)]
 
-
-INITIAL_ACTIONS = {
-    "absolute": "y0 = clip((q_ref - 0.5 * (lower + upper)) / (0.5 * (upper - lower)), -1, 1), q_ref the start frame's"
-    " hinge angles (reference qpos at each action's joint): the smoothed action whose targets are the start pose",
-    "residual": "y0 = 0 (residual targets are then the start pose)",
-}
-"""action.initial_action per motor mode: the smoothed action y an episode starts from
-(`motors.MOTORS[mode].initial_action`, in words)."""
 
 STEP_ORDER = [
     (
@@ -140,29 +125,9 @@ QUANTITIES = {
 """The sidecar's observation.quantities: what the observation terms read, defined (`features.features`);
 the controller's desired_velocity and controller_flags come from `kinematic.controllers.CONTROLLERS`."""
 
-DEFINITIONS = {
-    "kinematic_com_velocity": "reference com_velocity in the reference character frame",
-    "simulated_com_velocity": "simulated com_velocity in the simulated character frame",
-    "com_velocity_difference": "kinematic_com_velocity - simulated_com_velocity",
-    "desired_horizontal_velocity": "(Y(ref heading)^T [desired_velocity, 0])[0:2]",
-    "controller_flags": "controller_flags",
-    "horizontal_velocity_difference": "desired_horizontal_velocity - simulated_com_velocity[0:2]",
-    "position": "the body's body_position in the simulated character frame",
-    "velocity": "the body's body_velocity in the simulated character frame",
-    "position_difference": "reference body_position in the reference frame - simulated body_position in the simulated frame",
-    "velocity_difference": "reference body_velocity in the reference frame - simulated body_velocity in the simulated frame",
-    "previous_smoothed_actions": "y, the smoothed action just applied (at the start: action.initial_action)",
-    "simulated_root_up": "R_root^T [0, 0, 1] (world up in the simulated root's frame)",
-    "simulated_root_height": "simulated root body_position z",
-    "simulated_root_angular_velocity": "simulated root_angular_velocity, rotated by Y(sim heading)^T",
-    "simulated_hinge_angles": "simulated hinge_angles",
-    "simulated_hinge_velocities": "simulated hinge_velocities",
-    "hinge_angle_difference": "reference hinge_angles - simulated hinge_angles",
-    "reference_com_offset": "Y(sim heading)^T (reference com - simulated com)",
-    "heading_difference": "[sin d, cos d], d = reference heading - simulated heading",
-}
+DEFINITIONS = definitions()
 """The sidecar's observation.definitions: each term (layout row name, or a per-body row's
-quantity) in terms of observation.quantities (`observations.OBSERVATIONS`)."""
+quantity) in terms of observation.quantities, as its `observations.Term` says."""
 
 PLAYBACK = {
     "frame": "the reference pose at (clip, frame, offset): qpos = clips[clip].qpos[frame], qvel = clips[clip].qvel[frame],"
@@ -363,11 +328,11 @@ def make_sidecar(
             "size": ragdoll.num_dof,
             "range": [-1.0, 1.0],
             "smoothing": {"beta": env.action_smoothing, "formula": "y = beta * clip(action, -1, 1) + (1 - beta) * y_previous"},
-            "initial_action": INITIAL_ACTIONS[env.motor],
+            "initial_action": MOTORS[env.motor].initial_formula,
             "motor": env.motor,
             "residual_scale": env.residual_scale,
             "targets": MOTORS[env.motor].formula,
-            "servo": SERVO_FORMULAS[env.velocity_feedforward],
+            "servo": SERVO_LAWS[env.velocity_feedforward],
             "velocity_feedforward": env.velocity_feedforward,
             "layout": actions,
         },

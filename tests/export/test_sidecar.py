@@ -247,10 +247,10 @@ def test_reference_clips_are_the_env_library(exported, env):
 
 
 def test_initial_action_step_order_and_definitions(exported, policy):
-    from physanim_jax.export.sidecar import INITIAL_ACTIONS
+    from physanim_jax.env.motors import MOTORS
 
     _, side, _, _ = exported
-    assert side["action"]["initial_action"] == INITIAL_ACTIONS[policy.config.env.motor]
+    assert side["action"]["initial_action"] == MOTORS[policy.config.env.motor].initial_formula
     assert side["action"]["velocity_feedforward"] == policy.config.env.velocity_feedforward
     assert side["step_order"] and all(isinstance(s, str) and s for s in side["step_order"])
     obs = side["observation"]
