@@ -301,3 +301,26 @@ class DReConEnv:
             metrics=metrics,
             perturbation=perturbation,
         )
+
+
+STEP_ORDER = [
+    (
+        "start: simulated qpos, qvel = the reference pose at the start frame (offset 0); y = action.initial_action;"
+        " the first observation uses the reference character's quantities for both characters"
+    ),
+    "observe: obs = observation.layout, from the simulated and reference characters and y",
+    "act: a = the ONNX model's io.action_output for obs ([1, N_obs] float32)",
+    "advance the reference: reference.playback.step (one frame on, wrapping cyclic clips)",
+    "smooth: y = beta * clip(a, -1, 1) + (1 - beta) * y (action.smoothing)",
+    (
+        "targets: ctrl = action.targets from y and the new reference frame's hinge angles (plus action.servo's"
+        " feedforward where it has one); ctrl[h] drives action.layout[h] (the MJCF's actuators are in action order)"
+    ),
+    "physics: timing.substeps calls of mj_step with ctrl held, no external forces",
+    (
+        "kinematics: the simulated character's quantities at the new state (mj_kinematics, mj_comPos, mj_comVel),"
+        " the reference character's at the new reference frame; then observe again"
+    ),
+]
+"""One control step as an engine runs it (`DReConEnv.reset_from` and `step`), in words: the
+sidecar's step_order."""

@@ -195,3 +195,26 @@ def reference_features(table: ReferenceTable, state: PlaybackState) -> Features:
     """The reference ragdoll's `Features` at a playback state."""
     f = jax.tree.map(lambda a: a[state.clip, state.frame], table.features)
     return offset_features(f, state.offset)
+
+
+QUANTITIES = {
+    "bodies": "the character's bodies are ragdoll.bodies (MuJoCo bodies of those names); K of them",
+    "body_position": "the body frame's origin in world (MuJoCo xpos), not its centre of mass",
+    "body_velocity": "the world linear velocity of the body frame's origin (mj_objectVelocity of the mjOBJ_XBODY,"
+    " world-oriented; equivalently cvel's linear part moved from subtree_com[root] to xpos)",
+    "com": "sum_k m_k c_k / sum_k m_k over the K bodies: m_k ragdoll.bodies[k].mass, c_k the body's centre of mass"
+    " in world (MuJoCo xipos, from the MJCF's inertial pos)",
+    "com_velocity": "sum_k m_k v_k / sum_k m_k, v_k the world linear velocity at c_k",
+    "heading": "atan2(R[1, 0], R[0, 0]) with R = R_root R_rest^T: R_root the root body's world rotation, R_rest"
+    " the root's rest rotation (the MJCF's qpos0[3:7] as a matrix): the yaw of the root relative to its rest pose",
+    "yaw_matrix": "Y(h) = [[cos h, -sin h, 0], [sin h, cos h, 0], [0, 0, 1]]",
+    "character_frame": "positions p -> Y(heading)^T (p - com), vectors v -> Y(heading)^T v, each character with its"
+    " own com and heading ('character' rows: the simulated character's quantities in the simulated frame,"
+    " the reference's in the reference frame)",
+    "root_angular_velocity": "the root body's world angular velocity (cvel[root, 0:3])",
+    "root_rotation": "R_root, the root body's world rotation (MuJoCo xmat)",
+    "hinge_angles": "qpos at each action's joint (action.layout order)",
+    "hinge_velocities": "qvel at each action's joint",
+}
+"""What the observation terms read (`features`), in words: the sidecar's observation.quantities;
+the controller's desired_velocity and controller_flags come from `kinematic.controllers.CONTROLLERS`."""

@@ -16,12 +16,12 @@ import numpy as np
 
 from physanim_jax.character import Character
 from physanim_jax.env.config import EnvConfig
-from physanim_jax.env.drecon import DReConEnv
-from physanim_jax.env.features import make_body_tables
+from physanim_jax.env.drecon import STEP_ORDER, DReConEnv
+from physanim_jax.env.features import QUANTITIES, make_body_tables
 from physanim_jax.env.motors import MOTORS, SERVO_LAWS
 from physanim_jax.env.observations import FRAMES, definitions
 from physanim_jax.export.onnx_policy import GRAPH_IO
-from physanim_jax.kinematic.clips import ClipLibrary
+from physanim_jax.kinematic.clips import FROM_ANIMATION, PLAYBACK_RULES, ClipLibrary
 from physanim_jax.kinematic.controllers import CONTROLLERS
 from physanim_jax.ragdoll.builder import COLLIDER_SIZES, Ragdoll
 from physanim_jax.ragdoll.dof import AXIS_NAMES
@@ -82,64 +82,9 @@ def float32_decimals(a) -> list:
     return [float(np.format_float_positional(x, unique=True, trim="-")) for x in np.asarray(a, np.float32).reshape(-1)]
 
 
-STEP_ORDER = [
-    (
-        "start: simulated qpos, qvel = the reference pose at the start frame (offset 0); y = action.initial_action;"
-        " the first observation uses the reference character's quantities for both characters"
-    ),
-    "observe: obs = observation.layout, from the simulated and reference characters and y",
-    "act: a = the ONNX model's io.action_output for obs ([1, N_obs] float32)",
-    "advance the reference: reference.playback.step (one frame on, wrapping cyclic clips)",
-    "smooth: y = beta * clip(a, -1, 1) + (1 - beta) * y (action.smoothing)",
-    (
-        "targets: ctrl = action.targets from y and the new reference frame's hinge angles (plus action.servo's"
-        " feedforward where it has one); ctrl[h] drives action.layout[h] (the MJCF's actuators are in action order)"
-    ),
-    "physics: timing.substeps calls of mj_step with ctrl held, no external forces",
-    (
-        "kinematics: the simulated character's quantities at the new state (mj_kinematics, mj_comPos, mj_comVel),"
-        " the reference character's at the new reference frame; then observe again"
-    ),
-]
-"""The sidecar's step_order: one control step as an engine runs it (`DReConEnv.reset_from` and `step`)."""
-
-QUANTITIES = {
-    "bodies": "the character's bodies are ragdoll.bodies (MuJoCo bodies of those names); K of them",
-    "body_position": "the body frame's origin in world (MuJoCo xpos), not its centre of mass",
-    "body_velocity": "the world linear velocity of the body frame's origin (mj_objectVelocity of the mjOBJ_XBODY,"
-    " world-oriented; equivalently cvel's linear part moved from subtree_com[root] to xpos)",
-    "com": "sum_k m_k c_k / sum_k m_k over the K bodies: m_k ragdoll.bodies[k].mass, c_k the body's centre of mass"
-    " in world (MuJoCo xipos, from the MJCF's inertial pos)",
-    "com_velocity": "sum_k m_k v_k / sum_k m_k, v_k the world linear velocity at c_k",
-    "heading": "atan2(R[1, 0], R[0, 0]) with R = R_root R_rest^T: R_root the root body's world rotation, R_rest"
-    " the root's rest rotation (the MJCF's qpos0[3:7] as a matrix): the yaw of the root relative to its rest pose",
-    "yaw_matrix": "Y(h) = [[cos h, -sin h, 0], [sin h, cos h, 0], [0, 0, 1]]",
-    "character_frame": "positions p -> Y(heading)^T (p - com), vectors v -> Y(heading)^T v, each character with its"
-    " own com and heading ('character' rows: the simulated character's quantities in the simulated frame,"
-    " the reference's in the reference frame)",
-    "root_angular_velocity": "the root body's world angular velocity (cvel[root, 0:3])",
-    "root_rotation": "R_root, the root body's world rotation (MuJoCo xmat)",
-    "hinge_angles": "qpos at each action's joint (action.layout order)",
-    "hinge_velocities": "qvel at each action's joint",
-}
-"""The sidecar's observation.quantities: what the observation terms read, defined (`features.features`);
-the controller's desired_velocity and controller_flags come from `kinematic.controllers.CONTROLLERS`."""
-
 DEFINITIONS = definitions()
 """The sidecar's observation.definitions: each term (layout row name, or a per-body row's
 quantity) in terms of observation.quantities, as its `observations.Term` says."""
-
-PLAYBACK = {
-    "frame": "the reference pose at (clip, frame, offset): qpos = clips[clip].qpos[frame], qvel = clips[clip].qvel[frame],"
-    " then the root moved by the SE(2) offset (x, y, yaw): qpos[0:2] = Rz(yaw) qpos[0:2] + (x, y),"
-    " qpos[3:7] = (cos(yaw / 2), 0, 0, sin(yaw / 2)) * qpos[3:7] (quaternion product), qvel[0:2] = Rz(yaw) qvel[0:2]"
-    " (the root's angular velocity qvel[3:6] is in its own frame: unchanged)",
-    "step": "frame + 1; a cyclic clip whose next frame is num_frames - 1 (its last frame repeats its first) goes to"
-    " frame 0 with offset = offset * cycle (SE(2) product: (x + cos(yaw) dx - sin(yaw) dy, y + sin(yaw) dx + cos(yaw) dy,"
-    " yaw + dyaw)); a non-cyclic clip holds its last frame",
-    "start": "any frame 0 .. num_frames - 2, offset (0, 0, 0)",
-}
-"""The sidecar's reference.playback (`kinematic.clips.playback_*`)."""
 
 PHYSICS = {
     "engine": "MuJoCo (the ragdoll's MJCF), the policy trained on its C engine",
@@ -161,26 +106,6 @@ PHYSICS = {
     " trajectories longest when it does",
 }
 """The sidecar's physics: settings an engine copies from the trainer."""
-
-
-FROM_ANIMATION = {
-    "resample": "each clip is sampled at 1 / reference.dt from its first frame over its span: translations linearly"
-    " interpolated, rotations by slerp",
-    "root": "qpos[0:3] = the root joint's world position, qpos[3:7] = its world rotation (w, x, y, z)",
-    "hinge_angles": "per body b with hinges: H = conj(quat_in_parent) * (the rig's local rotations of"
-    " ragdoll.bodies[b].rig_joints multiplied in order); with A the 3x3 matrix whose rows are b's three axes"
-    " (swing1, swing2, twist; action.layout[].axis_in_body_frame, and for a body with fewer hinges the"
-    " ragdoll's other axes of that body, ragdoll.bodies[b].axes), M = A R(H) A^T = Rx(a0) Ry(a1) Rz(a2) and"
-    " a1 = asin(M[0][2]), a0 = atan2(-M[1][2], M[2][2]), a2 = atan2(-M[0][1], M[0][0]); each hinge takes its axis's"
-    " angle, wrapped into the 2 pi window centred on (lower + upper) / 2",
-    "grounding": "when reference.grounded, each clip's root z moves by minus the 25th percentile over its frames of"
-    " the lowest point of any foot collider (the stance frames' soles land on z = 0)",
-    "qvel": "a forward difference at the control rate: qvel[t] = mj_differentiatePos(q[t], q[t + 1], reference.dt)"
-    " (root linear velocity in world, angular in the root frame, hinge rates); the last frame's is the first"
-    " frame's for a cyclic clip, the one before for the others",
-}
-"""The sidecar's reference.from_animation: how `make_clip_library` makes the reference's frames
-from an animation, for an engine that drives the reference from its own animation system."""
 
 
 def episode_rules(ragdoll: Ragdoll, env: EnvConfig, control_dt: float, head: str) -> dict:
@@ -352,7 +277,7 @@ def make_sidecar(
             " (w, x, y, z) quaternion, hinge angles; root linear velocity in world, angular in the root frame),"
             " float32 values as decimals: cast to float32 for the exact values",
             "clips": reference_clips(library, [m.name for m in character.motions]),
-            "playback": dict(PLAYBACK),
+            "playback": dict(PLAYBACK_RULES),
             "from_animation": dict(FROM_ANIMATION),
             "controller": {
                 "name": controller.name,

@@ -228,3 +228,37 @@ def make_clip_playback(library: ClipLibrary) -> KinematicController:
         clip_frame=lambda state: state,
         playing=lambda state: state,
     )
+
+
+PLAYBACK_RULES = {
+    "frame": "the reference pose at (clip, frame, offset): qpos = clips[clip].qpos[frame], qvel = clips[clip].qvel[frame],"
+    " then the root moved by the SE(2) offset (x, y, yaw): qpos[0:2] = Rz(yaw) qpos[0:2] + (x, y),"
+    " qpos[3:7] = (cos(yaw / 2), 0, 0, sin(yaw / 2)) * qpos[3:7] (quaternion product), qvel[0:2] = Rz(yaw) qvel[0:2]"
+    " (the root's angular velocity qvel[3:6] is in its own frame: unchanged)",
+    "step": "frame + 1; a cyclic clip whose next frame is num_frames - 1 (its last frame repeats its first) goes to"
+    " frame 0 with offset = offset * cycle (SE(2) product: (x + cos(yaw) dx - sin(yaw) dy, y + sin(yaw) dx + cos(yaw) dy,"
+    " yaw + dyaw)); a non-cyclic clip holds its last frame",
+    "start": "any frame 0 .. num_frames - 2, offset (0, 0, 0)",
+}
+"""Clip playback (`playback_pose`, `playback_step`, `playback_reset`) in words: the sidecar's
+reference.playback, for an engine to re-implement."""
+
+FROM_ANIMATION = {
+    "resample": "each clip is sampled at 1 / reference.dt from its first frame over its span: translations linearly"
+    " interpolated, rotations by slerp",
+    "root": "qpos[0:3] = the root joint's world position, qpos[3:7] = its world rotation (w, x, y, z)",
+    "hinge_angles": "per body b with hinges: H = conj(quat_in_parent) * (the rig's local rotations of"
+    " ragdoll.bodies[b].rig_joints multiplied in order); with A the 3x3 matrix whose rows are b's three axes"
+    " (swing1, swing2, twist; action.layout[].axis_in_body_frame, and for a body with fewer hinges the"
+    " ragdoll's other axes of that body, ragdoll.bodies[b].axes), M = A R(H) A^T = Rx(a0) Ry(a1) Rz(a2) and"
+    " a1 = asin(M[0][2]), a0 = atan2(-M[1][2], M[2][2]), a2 = atan2(-M[0][1], M[0][0]); each hinge takes its axis's"
+    " angle, wrapped into the 2 pi window centred on (lower + upper) / 2",
+    "grounding": "when reference.grounded, each clip's root z moves by minus the 25th percentile over its frames of"
+    " the lowest point of any foot collider (the stance frames' soles land on z = 0)",
+    "qvel": "a forward difference at the control rate: qvel[t] = mj_differentiatePos(q[t], q[t + 1], reference.dt)"
+    " (root linear velocity in world, angular in the root frame, hinge rates); the last frame's is the first"
+    " frame's for a cyclic clip, the one before for the others",
+}
+"""How `make_clip_library` makes the reference's frames from an animation, in words: the
+sidecar's reference.from_animation, for an engine that drives the reference from its own
+animation system."""
