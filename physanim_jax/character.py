@@ -24,7 +24,7 @@ from physanim_jax.rig.skeleton import Motion, Rig
 CHARACTER_VERSION = 1
 """Bumped when the stored description changes meaning."""
 
-_KEYS = ("version", "rig", "motions", "ragdoll_xml", "observation_size", "action_size", "observation_layout", "action_names", "control_dt")
+_KEYS = ("version", "rig", "motions", "ragdoll_xml", "observation_size", "action_size", "observation_layout", "action_names", "control_dt", "state_machine")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +33,7 @@ class Character:
     ragdoll's MJCF as built; observation_layout: the observation vector's named slices (rows of
     name, start, size, body, frame...); action_names: one hinge per action; control_dt: seconds
     per policy step; state_machine: the state machine's YAML data as trained (None for the
-    other controllers; absent from checkpoints written before it was stored)."""
+    other controllers)."""
 
     rig: Rig
     motions: tuple[Motion, ...]
@@ -99,7 +99,7 @@ class Character:
                 observation_layout=layout,
                 action_names=tuple(str(n) for n in d["action_names"]),
                 control_dt=float(d["control_dt"]),
-                state_machine=d.get("state_machine"),
+                state_machine=d["state_machine"],
             )
             sizes_agree = character.observation_size == d["observation_size"] and character.action_size == d["action_size"]
         except Exception as e:  # any malformed field: KeyError, TypeError, ValueError...

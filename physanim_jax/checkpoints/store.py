@@ -218,14 +218,18 @@ class Checkpointer:
             raise CheckpointError(self._step_path(step), "config or character item is missing or not a JSON object")
         expected = self._checksum(step)
         for item, value in (("config", out.config), ("character", out.character)):
-            if expected is not None and expected.get(item) != _digest_json(value):
+            if expected.get(item) != _digest_json(value):
                 raise CheckpointError(self._step_path(step) / item, "its checksum does not match what was saved (damaged file)")
         return step, out.config, out.character
 
-    def _checksum(self, step: int) -> dict | None:
-        """The step's saved digests, or None for a checkpoint written before they existed."""
-        if not (self._step_path(step) / "checksum").exists():
-            return None
+    def _require(self, step: int, item: str) -> None:
+        """A checkpoint of this version holds `item`; one without it is an earlier version's."""
+        if not (self._step_path(step) / item).exists():
+            raise CheckpointError(self._step_path(step), f"has no {item!r} item: written by an earlier physanim-jax version (or damaged); retrain, or read it with that version")
+
+    def _checksum(self, step: int) -> dict:
+        """The step's saved digests."""
+        self._require(step, "checksum")
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(checksum=ocp.args.JsonRestore()))
         except Exception as e:  # orbax raises many types for unreadable files; name the step
@@ -236,16 +240,15 @@ class Checkpointer:
 
     def _verify_state(self, step: int, flat: dict[str, Any]) -> None:
         expected = self._checksum(step)
-        if expected is None or expected.get("state") is None or not _host_readable(flat):
+        if expected.get("state") is None or not _host_readable(flat):
             return
         if expected["state"] != _digest_arrays(flat):
             raise CheckpointError(self._step_path(step) / "state", "its arrays do not match the checksum saved with them (damaged file)")
 
     def restore_progress(self, step: int | None = None) -> dict:
-        """The step's "progress" item ({} for a checkpoint written before it existed)."""
+        """The step's "progress" item (training time so far)."""
         step = self._resolve(step)
-        if not (self._step_path(step) / "progress").exists():
-            return {}
+        self._require(step, "progress")
         try:
             out = self._manager.restore(step, args=ocp.args.Composite(progress=ocp.args.JsonRestore()))
         except Exception as e:  # orbax raises many types for unreadable files; name the step

@@ -3,7 +3,6 @@ start from."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -12,7 +11,6 @@ import jax
 
 from physanim_jax.character import Character
 from physanim_jax.checkpoints.store import Checkpointer, CheckpointError
-from physanim_jax.kinematic.controllers import state_machine_of
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.train import normalizer
 from physanim_jax.train.config import TrainConfig, from_dict
@@ -87,8 +85,7 @@ def load_policy(path: str | os.PathLike, step: int | None = None) -> LoadedPolic
         raise CheckpointError(where, f"its config is not this version's: {e}") from e
     character = Character.from_dict(stored, where)
     if character.state_machine is None and config.env.kinematic == "state_machine":
-        # Written before runs stored their machine: read its file, as training did.
-        character = dataclasses.replace(character, state_machine=state_machine_of(config.env))
+        raise CheckpointError(where, "stores no state machine: written by an earlier physanim-jax version; retrain, or read it with that version")
     ragdoll = character.ragdoll(config.ragdoll, where)
     networks = make_networks(character.observation_size, character.action_size, config.ppo)
     like = {
