@@ -21,6 +21,7 @@ from physanim_jax.export.sidecar import float32_decimals
 from physanim_jax.kinematic.clips import PlaybackState
 from physanim_jax.train.networks import make_policy
 from physanim_jax.train.policy import LoadedPolicy
+from physanim_jax.train.unroll import unroll
 
 VECTORS_VERSION = 1
 SCHEMA = Path(__file__).with_name("vectors.schema.json")
@@ -49,25 +50,23 @@ def record_steps(policy: LoadedPolicy, env, clip: int, start_frame: int, steps: 
     act = make_policy(policy.networks, policy.params, policy.normalizer, deterministic=True)
     zero_push = jnp.zeros(3, jnp.float32)
 
-    def one_step(state, _):
-        a = act(state.obs, None)
-        nxt = env.step(state, a, zero_push)
+    def record(totals, s):
         # The reference pose the step moved to, and the servo's inputs the step computed from it.
-        ref_qpos, ref_qvel = env.controller.pose(nxt.reference)
-        y, targets, ctrl = env.servo_controls(state.action, a, ref_qpos, ref_qvel)
-        record = {
-            "observation": state.obs, "action": a, "smoothed_action": y, "targets": targets, "ctrl": ctrl,
+        ref_qpos, ref_qvel = env.controller.pose(s.next.reference)
+        y, targets, ctrl = env.servo_controls(s.state.action, s.action, ref_qpos, ref_qvel)
+        return totals, {
+            "observation": s.state.obs, "action": s.action, "smoothed_action": y, "targets": targets, "ctrl": ctrl,
             "reference_qpos": ref_qpos, "reference_qvel": ref_qvel,
-            "qpos": env.physics.qpos(nxt.physics), "qvel": env.physics.qvel(nxt.physics),
-        }  # fmt: skip
-        return nxt, record
+            "qpos": env.physics.qpos(s.next.physics), "qvel": env.physics.qvel(s.next.physics),
+        }
 
     @jax.jit
     def run(key):
         start = PlaybackState(clip=jnp.int32(clip), frame=jnp.int32(start_frame), offset=jnp.zeros(3, jnp.float32))
         state = env.reset_from(start, key)
         first = {"qpos": env.physics.qpos(state.physics), "qvel": env.physics.qvel(state.physics), "initial_action": state.action}
-        return first, jax.lax.scan(one_step, state, None, length=steps)[1]
+        step = lambda state, action, _: env.step(state, action, zero_push)
+        return first, unroll(step, lambda obs, _: (act(obs, None), None), state, length=steps, record=record)[2]
 
     first, rest = jax.device_get(run(jax.random.key(0)))
     return {"first": first, **rest}

@@ -26,6 +26,7 @@ from physanim_jax.rig.loaders import check_same_rig, load
 from physanim_jax.rig.skeleton import Motion, Rig, motion_fk
 from physanim_jax.train.networks import make_policy
 from physanim_jax.train.policy import LoadedPolicy
+from physanim_jax.train.unroll import unroll
 
 
 class PlayResult(NamedTuple):
@@ -119,14 +120,11 @@ def make_episode(env: DReConEnv, networks, steps: int):
     def episode(params, normalizer, start, key, inputs):
         act = make_policy(networks, params, normalizer, deterministic=True)
         state = env.reset_from(start, key)
-
-        def one_step(state, command):
-            # An explicit zero push: playback never applies training's perturbations.
-            nxt = env.step(state, act(state.obs, None), jnp.zeros(3, jnp.float32), command)
-            return nxt, (env.physics.qpos(nxt.physics), env.controller.pose(nxt.reference)[0], nxt.terminated)
-
+        # An explicit zero push: playback never applies training's perturbations.
+        step = lambda state, action, command: env.step(state, action, jnp.zeros(3, jnp.float32), command)
+        record = lambda totals, s: (totals, (env.physics.qpos(s.next.physics), env.controller.pose(s.next.reference)[0], s.next.terminated))
         first = (env.physics.qpos(state.physics), env.controller.pose(state.reference)[0], jnp.zeros((), jnp.float32))
-        _, rest = jax.lax.scan(one_step, state, inputs, length=steps)
+        rest = unroll(step, lambda obs, _: (act(obs, None), None), state, (None, inputs), steps, record)[2]
         return tuple(jnp.concatenate([a[None], b]) for a, b in zip(first, rest))
 
     return jax.jit(episode)

@@ -30,6 +30,7 @@ from physanim_jax.env.wrappers import Batched
 from physanim_jax.geometry import planar
 from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
 from physanim_jax.kinematic.joystick import JoystickScript
+from physanim_jax.train.unroll import unroll
 
 
 def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
@@ -41,20 +42,20 @@ def make_evaluator(env, num_envs: int, max_steps: int) -> Callable:
 
     def evaluate(act, key):
         k_reset, k_act = jax.random.split(key)
-        state = batched.reset(k_reset, num_envs)
         zeros = jnp.zeros(num_envs, jnp.float32)
 
-        def one_step(carry, k):
-            state, ret, length, alive, failed = carry
-            state = batched.step(state, act(state.obs, k))
-            ret = ret + alive * state.reward
+        def record(totals, s):
+            ret, length, alive, failed = totals
+            ret = ret + alive * s.next.reward
             length = length + alive
-            failed = failed + alive * failure(state)
-            alive = alive * (1.0 - state.done)
-            return (state, ret, length, alive, failed), None
+            failed = failed + alive * failure(s.next)
+            return (ret, length, alive * (1.0 - s.next.done), failed), None
 
-        carry = (state, zeros, zeros, jnp.ones(num_envs, jnp.float32), zeros)
-        (_, ret, length, _, failed), _ = jax.lax.scan(one_step, carry, jax.random.split(k_act, max_steps))
+        totals = (zeros, zeros, jnp.ones(num_envs, jnp.float32), zeros)
+        policy = lambda obs, k: (act(obs, k), None)
+        step = lambda state, action, _: batched.step(state, action)
+        state = batched.reset(k_reset, num_envs)
+        _, (ret, length, _, failed), _ = unroll(step, policy, state, (jax.random.split(k_act, max_steps), None), record=record, totals=totals)
         return {
             "episode/return": jnp.mean(ret),
             "episode/length": jnp.mean(length),
@@ -239,16 +240,15 @@ def make_tracking_rollout(env, starts: PlaybackState, steps: int, step: Callable
         state = reset(starts, jax.random.split(key, num))
         no_push = jnp.zeros((steps, num, 3), jnp.float32)
 
-        def one_step(carry, xs):
-            (state, running), (push, command) = carry, xs
-            state = jax.vmap(step, in_axes=(0, 0, 0, None))(state, act(params, state.obs), push, command)
-            failed = running * failure(state)
-            frame = errors(state) | {"alive": running * (1.0 - failed), "failed": failed}
-            return (state, running * (1.0 - state.done)), frame
+        def record(running, s):
+            failed = running * failure(s.next)
+            frame = errors(s.next) | {"alive": running * (1.0 - failed), "failed": failed}
+            return running * (1.0 - s.next.done), frame
 
-        xs = (no_push if pushes is None else pushes, commands)
-        _, frames = jax.lax.scan(one_step, (state, jnp.ones(num, jnp.float32)), xs)
-        return frames
+        policy = lambda obs, _: (act(params, obs), None)
+        batched_step = lambda state, action, x: jax.vmap(step, in_axes=(0, 0, 0, None))(state, action, *x)
+        xs = (None, (no_push if pushes is None else pushes, commands))
+        return unroll(batched_step, policy, state, xs, record=record, totals=jnp.ones(num, jnp.float32))[2]
 
     commands = None if inputs is None else jnp.asarray(inputs, jnp.float32)
     if commands is not None and commands.shape != (steps, len(env.controller.inputs)):

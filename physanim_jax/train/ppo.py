@@ -29,6 +29,7 @@ from physanim_jax.train import losses, normalizer
 from physanim_jax.train import networks as nets
 from physanim_jax.train.config import PPOConfig
 from physanim_jax.train.schedules import LR_SCHEDULES
+from physanim_jax.train.unroll import Step, unroll
 
 
 class TrainState(struct.PyTreeNode):
@@ -154,30 +155,34 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
         )
 
     def rollout(ts: TrainState, key, start_weights=None):
-        def one_step(carry, k):
-            env_state, ep_ret, ep_len = carry
-            mean, log_std = networks.policy(ts.params, ts.normalizer, env_state.obs)
-            action = mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape)
-            nxt = batched.step(env_state, action, start_weights)
+        def sample(obs, k):
+            mean, log_std = networks.policy(ts.params, ts.normalizer, obs)
+            return mean + jnp.exp(log_std) * jax.random.normal(k, mean.shape), (mean, log_std)
+
+        def record(tallies, s: Step):
+            ep_ret, ep_len = tallies
+            nxt, (mean, log_std) = s.next, s.extras
             ep_ret = ep_ret + nxt.reward
             ep_len = ep_len + 1.0
             transition = Transition(
-                obs=env_state.obs,
-                action=action,
-                log_prob=nets.gaussian_log_prob(mean, log_std, action),
+                obs=s.state.obs,
+                action=s.action,
+                log_prob=nets.gaussian_log_prob(mean, log_std, s.action),
                 reward=nxt.reward,
                 termination=nxt.terminated,
                 truncation=nxt.truncated,
                 metrics=nxt.metrics,
                 episode_return=ep_ret,
                 episode_length=ep_len,
-                start_bin=None if sampler is None else jax.vmap(env.start_bin)(env_state),
+                start_bin=None if sampler is None else jax.vmap(env.start_bin)(s.state),
             )
             keep = 1.0 - nxt.done
-            return (nxt, ep_ret * keep, ep_len * keep), transition
+            return (ep_ret * keep, ep_len * keep), transition
 
-        carry = (ts.env_state, ts.episode_return, ts.episode_length)
-        return jax.lax.scan(one_step, carry, jax.random.split(key, T))
+        step = lambda state, action, _: batched.step(state, action, start_weights)
+        tallies = (ts.episode_return, ts.episode_length)
+        env_state, tallies, transitions = unroll(step, sample, ts.env_state, (jax.random.split(key, T), None), record=record, totals=tallies)
+        return (env_state, *tallies), transitions
 
     def sgd_step(carry, batch: losses.Batch):
         params, opt_state, norm = carry
