@@ -22,6 +22,9 @@ TOLERANCE = 1e-4
 the DeepMimic walk: ONNX against JAX and float64 against float32 observations, grown by a falling,
 barely trained ragdoll)."""
 DEEPMIMIC = DATA / "deepmimic"
+TRAINED = Path(__file__).resolve().parents[1] / "data" / "trained" / "deepmimic_walk"
+"""A trained run's last checkpoint (tests/data/LICENSES.md): the DeepMimic walk and its mirror,
+36 minutes on 2 cores with pushes (11.5M steps; it walks, and survives most 100 N pushes)."""
 
 
 def load_runtime():
@@ -96,6 +99,29 @@ def test_runtime_reproduces_play(character, request):
     assert qpos.shape == played.simulated_qpos.shape
     error = np.abs(qpos - played.simulated_qpos).max(axis=1)
     np.testing.assert_array_equal(qpos[0], played.simulated_qpos[0])
+    assert error.max() < TOLERANCE, f"first step over {TOLERANCE}: {int(np.argmax(error > TOLERANCE))}, max {error.max():.2e}"
+
+
+@pytest.fixture(scope="module")
+def trained_exported(tmp_path_factory):
+    """(policy, sidecar path) of the bundled trained run (`TRAINED`), exported."""
+    from physanim_jax.export.policy import export_policy
+    from physanim_jax.train.policy import load_policy
+
+    return load_policy(TRAINED), export_policy(TRAINED, tmp_path_factory.mktemp("trained") / "policy.onnx")[1]
+
+
+@pytest.mark.parametrize("clip, frame", [(0, 0), (0, 17), (1, 9)])
+def test_runtime_reproduces_play_of_a_trained_policy(trained_exported, clip, frame):
+    """A policy that walks (not a barely trained one that falls), from several start frames of
+    both its clips: the runtime's trajectory stays within the tolerance of play's for 4 s."""
+    from physanim_jax.play.rollout import play
+
+    policy, exported = trained_exported
+    played = play(policy, clip=clip, start_frame=frame, duration=SECONDS)
+    assert played.failed_at is None  # it walks the whole way
+    qpos = load_runtime().Runtime(exported).run(clip=clip, start_frame=frame, steps=len(played.simulated_qpos) - 1)
+    error = np.abs(qpos - played.simulated_qpos).max(axis=1)
     assert error.max() < TOLERANCE, f"first step over {TOLERANCE}: {int(np.argmax(error > TOLERANCE))}, max {error.max():.2e}"
 
 
