@@ -90,9 +90,9 @@ class FailureStartConfig:
     own reset says."""
 
     enabled: bool = True
-    """On by default: on the pushed DeepMimic walk it reached 88% push survival at 100 N by
-    12.3M steps against 78% by 12.7M with uniform starts (the README's results). Off: the
-    uniform start (DeepMimic's reference state initialisation)."""
+    """On by default: at equal steps it survived more pushes than uniform starts on the pushed
+    DeepMimic walk (the README's defaults table). Off: the uniform start (DeepMimic's reference
+    state initialisation)."""
     bin_seconds: float = 1.0
     """Width of a start bin (BeyondMimic: one second of motion), so a 1 s walk cycle is one bin
     and an 8 s clip eight."""

@@ -32,8 +32,7 @@ randomisation): MJX replaces the model's fields inside the vmapped step, so they
 batch (MuJoCo Playground's domain randomisation; the constants `mj_setConst` derives from the
 masses stay the nominal model's); the C engine writes them into its Batch's per-simulation model
 fields (`Batch.expand`) and reruns `mj_setConst` only for the simulations whose masses changed
-since the last call (the resets: about 2 ms for 8 of 256 simulations, against 30-40 ms for their
-four substeps; no difference in env-steps/s was measurable at 256 envs on 2 shared cores). Steps
+since the last call (the resets: a small share of a step's time). Steps
 without scales and kinematics run on a second Batch with the nominal model.
 """
 

@@ -89,8 +89,8 @@ class PPOConfig:
     """"linear": decays to 0 over the run's updates (ML-Agents' default); "constant";
     "adaptive": kept near `desired_kl` (rsl_rl's rule, see `ppo.adapt_learning_rate`)."""
     desired_kl: float = 0.02
-    """The KL per SGD step the "adaptive" schedule aims at. 0.01 (rsl_rl's) pinned the step size
-    at its floor with a 0.2 std; fixed steps of 3e-4 gave KL 0.06-0.08 and clip fraction 0.5."""
+    """The KL per SGD step the "adaptive" schedule aims at (rsl_rl's is 0.01; the README's
+    defaults table says why not here)."""
     gamma: float = 0.95
     """Discount (DeepMimic's: a 0.7 s horizon at 30 Hz is what balance needs; 0.99 values 3 s)."""
     gae_lambda: float = 0.95
@@ -106,8 +106,7 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
     policy_hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer sizes of the policy MLP (the paper's 2x512 learned no faster per step and
-    cost 20% of the training throughput on a 2-core CPU)."""
+    """Hidden layer sizes of the policy MLP (the paper's 2x512: the README's defaults table)."""
     value_hidden: tuple[int, ...] = (256, 256)
     """Hidden layer sizes of the value MLP."""
     activation: str = "elu"
