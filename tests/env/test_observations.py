@@ -81,7 +81,7 @@ def test_drecon_pose_is_drecon_followed_by_the_pose_terms(env, inputs):
 
 
 def test_a_term_of_the_wrong_size_is_caught_while_tracing(inputs):
-    spec = Observation(OBSERVATIONS["drecon"].terms + (Term("bad", PER_HINGE, None, "joint", lambda x: x.flags),))
+    spec = Observation(OBSERVATIONS["drecon"].terms + (Term("bad", PER_HINGE, None, "joint", lambda x: x.flags, "the flags, said to be per hinge"),))
     with pytest.raises(ValueError, match="'bad' computed shape"):
         jax.eval_shape(spec.observe, *inputs)
 

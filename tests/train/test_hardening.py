@@ -18,13 +18,13 @@ import jax.numpy as jnp
 import pytest
 from training_runs import subprocess_env, tiny_config, tiny_overrides
 
+from physanim_jax import app
 from physanim_jax.checkpoints import Checkpointer, CheckpointError, RunLock
 from physanim_jax.cli import main
 from physanim_jax.env.config import EnvConfig, PerturbationConfig
 from physanim_jax.io import atomic_write_text, strict_json
 from physanim_jax.kinematic.config import MatchingConfig
 from physanim_jax.ragdoll.config import RagdollConfig
-from physanim_jax.train import app
 from physanim_jax.train.config import ExperimentConfig, PPOConfig
 from physanim_jax.train.evaluate import EvalConfig
 from physanim_jax.train.loop import TrainingDiverged, check_losses, check_state, train
