@@ -25,7 +25,7 @@ def tiny_config(iterations: int = 4, checkpoint_every: int = 2, **experiment) ->
         total_env_steps=iterations * TINY_PPO.batch_size,
         checkpoint_every=checkpoint_every,
         progress=False,
-        tensorboard=False,
+        tensorboard=experiment.pop("tensorboard", False),
         plot=False,
         # The checkpoint evaluation is tested on the shared run (tests/conftest.py); elsewhere it
         # would only add compilations.

@@ -167,7 +167,7 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
     metrics: dict = {}
     try:
         with (
-            MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead) as log,
+            MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead, hparams=config_dict) as log,
             Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress and lead) as progress,
             EngineLog(run_dir) as engine,
         ):

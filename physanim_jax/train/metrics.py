@@ -76,6 +76,23 @@ def _finite_or_none(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
+HPARAM_METRICS = ("episode/return", "episode/length", "eval/survival", "eval/position_error_cm")
+"""The scalars the HParams dashboard lists beside each run's hyperparameters."""
+
+
+def flat_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
+    """A nested config as {dotted key: value}: numbers, booleans and strings kept, anything else
+    (lists, None) as its JSON text, which is what TensorBoard's hyperparameters take."""
+    out: dict[str, bool | int | float | str] = {}
+    for k, v in config.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out |= flat_config(v, key + ".")
+        else:
+            out[key] = v if isinstance(v, (bool, int, float, str)) else json.dumps(v)
+    return out
+
+
 class MetricsLogger:
     """Writes each `log(step, metrics)` to run_dir/metrics.jsonl, run_dir/metrics.csv and (optionally) TensorBoard event
     files under run_dir/tensorboard/, flushing every time so a killed run keeps its rows.
@@ -83,9 +100,19 @@ class MetricsLogger:
     start_step == 0 starts a fresh run: existing metrics files and event files are replaced. start_step > 0 resumes from the
     checkpoint at that step: existing rows with step > start_step are dropped (they were logged after the checkpoint and
     will be logged again), so the run ends with one row per logged step.
+
+    hparams: the run's config (nested dicts, as `train.config.to_dict` makes it): a fresh run writes it to TensorBoard as
+    hyperparameters (the HParams dashboard, one dotted key each) and as text (tag "config"), once.
     """
 
-    def __init__(self, run_dir: str | os.PathLike, start_step: int = 0, tensorboard: bool = True, enabled: bool = True):
+    def __init__(
+        self,
+        run_dir: str | os.PathLike,
+        start_step: int = 0,
+        tensorboard: bool = True,
+        enabled: bool = True,
+        hparams: Mapping[str, Any] | None = None,
+    ):
         self.enabled = enabled
         self._closed = False
         if not enabled:  # another process of a multi-host run writes the logs
@@ -114,6 +141,8 @@ class MetricsLogger:
         try:
             if tensorboard:
                 self._writer = self._open_tensorboard()
+                if hparams is not None and self.start_step == 0:
+                    self._hyperparameters(hparams)
         except BaseException:
             self._jsonl.close()
             self._csv.close()
@@ -136,6 +165,16 @@ class MetricsLogger:
         # would truncate the last one's file; the pid and zero-padded start step keep names distinct and in resume order.
         suffix = f".{os.getpid()}.{self.start_step:012d}"
         return SummaryWriter(logdir=str(tb_dir), purge_step=purge, flush_secs=10, filename_suffix=suffix)
+
+    def _hyperparameters(self, config: Mapping[str, Any]) -> None:
+        from tensorboardX.summary import hparams
+
+        flat = flat_config(config)
+        # The dashboard's metric columns: scalars every run logs.
+        for summary in hparams(flat, dict.fromkeys(HPARAM_METRICS, 0.0)):
+            self._writer.file_writer.add_summary(summary)
+        self._writer.add_text("config", "```\n" + json.dumps(config, indent=2) + "\n```", global_step=0)
+        self._writer.flush()
 
     def log(self, step: int, metrics: Mapping[str, float]) -> None:
         """Append one row. Values are converted with float() (so NumPy and JAX scalars work); non-finite ones become null in

@@ -225,3 +225,29 @@ def test_engine_log_takes_mujocos_warnings_off_the_terminal(tmp_path, capfd):
     assert engine.count == 1
     assert "Nan, Inf or huge value in QVEL" in (tmp_path / "engine.log").read_text()
     assert mujoco.get_mju_user_warning() is None  # the default handler is back
+
+
+def test_a_fresh_run_writes_its_config_as_hyperparameters_once(tmp_path):
+    """Dotted keys, numbers, booleans and strings as they are, the rest as JSON; the whole config
+    as text too; a resumed logger writes them no second time."""
+    from tensorboard_files import hyperparameters, texts
+
+    config = {"ppo": {"learning_rate": 1e-4, "policy_hidden": [256, 256]}, "env": {"kinematic": "playback", "perturbation": {"enabled": True}}, "experiment": {"name": None}}
+    with MetricsLogger(tmp_path, tensorboard=True, hparams=config) as log:
+        log.log(16, {"episode/return": 1.0})
+    expected = {"ppo.learning_rate": 1e-4, "ppo.policy_hidden": "[256, 256]", "env.kinematic": "playback", "env.perturbation.enabled": True, "experiment.name": "null"}
+    assert hyperparameters(tmp_path) == [expected]
+    (text,) = texts(tmp_path, "config")
+    assert json.loads(text.strip("`\n")) == config
+    with MetricsLogger(tmp_path, start_step=16, tensorboard=True, hparams=config) as log:
+        log.log(32, {"episode/return": 2.0})
+    assert hyperparameters(tmp_path) == [expected]
+
+
+def test_a_training_run_logs_its_config_as_hyperparameters(trained_run):
+    from tensorboard_files import hyperparameters
+
+    config = json.loads((trained_run / "config.json").read_text())
+    (hp,) = hyperparameters(trained_run)
+    assert hp["ppo.learning_rate"] == pytest.approx(config["ppo"]["learning_rate"]) and hp["env.kinematic"] == config["env"]["kinematic"]
+    assert hp["env.failure_starts.enabled"] is config["env"]["failure_starts"]["enabled"] and len(hp) > 50
