@@ -33,7 +33,7 @@ def _task(cfg) -> float:
     from physanim_jax.checkpoints import quiet_teardown
     from physanim_jax.play.render import make_checkpoint_render
     from physanim_jax.train.config import TrainConfig, from_dict
-    from physanim_jax.train.loop import TrainingDiverged, train
+    from physanim_jax.train.loop import Preempted, TrainingDiverged, train
 
     hydra_config = HydraConfig.get()
     run_dir = Path(hydra_config.runtime.output_dir)
@@ -42,6 +42,9 @@ def _task(cfg) -> float:
         config = from_dict(TrainConfig, OmegaConf.to_container(cfg, resolve=True))
         claim_run_folder(run_dir, hydra_config.job.override_dirname)
         result = train(config, run_dir, make_render=make_checkpoint_render)
+    except Preempted as e:  # checkpoint written: a launcher requeues on the status, the same command resumes
+        print(f"physanim train: {e}", file=sys.stderr)
+        raise SystemExit(Preempted.EXIT_STATUS) from None
     except (OSError, ValueError, TrainingDiverged) as e:  # bad input: a PhysanimError is a ValueError
         # The same one line and exit status as every other command, not Hydra's traceback.
         quiet_teardown()

@@ -14,6 +14,8 @@ import contextlib
 import json
 import math
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -112,6 +114,8 @@ def train(
     The run folder is locked while it trains (`RunLock`: a second trainer there is a
     CheckpointError naming the first); a non-finite loss or state stops the run with
     `TrainingDiverged`, saving nothing of it; a write the disk refuses is an OSError naming a path.
+    SIGTERM or SIGUSR1 (a cluster about to stop the job) ends the iteration in progress, writes
+    its checkpoint and raises `Preempted`; the same call resumes.
     """
     if config.experiment.distributed and not jax.distributed.is_initialized():
         jax.distributed.initialize()
@@ -167,6 +171,7 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
     metrics: dict = {}
     try:
         with (
+            _preemption() as caught,
             MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead, hparams=config_dict) as log,
             Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress and lead) as progress,
             EngineLog(run_dir) as engine,
@@ -184,7 +189,8 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
                 steps = (it + 1) * batch
                 trained = trained_before + time.perf_counter() - started
                 out_of_time = trained >= budget
-                done = it + 1 == num_iterations or out_of_time
+                stop = bool(caught)  # a signal arrived during this iteration: checkpoint it, then stop
+                done = it + 1 == num_iterations or out_of_time or stop
                 checkpoint = (it + 1) % exp.checkpoint_every == 0 or done
                 progress_item = {"train_seconds": trained, "env_steps": steps}
                 if checkpoint:
@@ -205,8 +211,10 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
                 progress.update(batch, metrics)
                 if on_iteration is not None:
                     on_iteration(steps, metrics, state)
-                if out_of_time:
+                if out_of_time or stop:
                     break
+            if caught:
+                raise Preempted(caught[0], int(state.iteration) * batch, ckpt.directory)
             if evaluate is not None and "eval/survival" in metrics:
                 # The zero-action baseline beside the last evaluation, on the same starts: zeroed
                 # weights give the deterministic policy's zero action, so nothing is compiled again.
@@ -219,6 +227,41 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
 
         plot_run(run_dir)
     return TrainResult(state, int(state.iteration) * batch, metrics, run_dir)
+
+
+PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+"""What a cluster sends before it stops a job: SLURM sends SIGTERM at a preemption or the time
+limit, and SIGUSR1 ahead of it when asked (`#SBATCH --signal=USR1@120`)."""
+
+
+class Preempted(Exception):
+    """Training stopped on a signal, its checkpoint written (`step`); the same command resumes.
+    `EXIT_STATUS` is what `physanim train` exits with: 75, sysexits' EX_TEMPFAIL ("try again"),
+    a status a launcher's requeue rule can match."""
+
+    EXIT_STATUS = 75
+
+    def __init__(self, signum: int, step: int, directory):
+        self.signum, self.step = signum, step
+        name = signal.Signals(signum).name
+        super().__init__(f"stopped by {name} after step {step:,}, its checkpoint written in {directory}; the same command resumes the run")
+
+
+@contextlib.contextmanager
+def _preemption():
+    """A list that `PREEMPTION_SIGNALS` append to while training, the previous handlers put back
+    after. Python runs handlers in the main thread only: elsewhere (a thread of the caller's) no
+    handler is installed and the list stays empty."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    previous = {s: signal.signal(s, lambda signum, frame: caught.append(signum)) for s in PREEMPTION_SIGNALS}
+    try:
+        yield caught
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 class TrainingDiverged(FloatingPointError):
