@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 from pathlib import Path
 
+from physanim_jax.api import POLICIES
 from physanim_jax.checks import COUNT_OR_ZERO, MAX_PIXELS, MAX_STARTS, POSITIVE, SECONDS, Range, did_you_mean
 
 
@@ -105,18 +105,11 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _played(args: argparse.Namespace):
-    """`play`'s result for the checkpoint, clip and span the command line names (`default_duration`:
-    a cyclic clip plays several loops unless --duration or a joystick script says otherwise)."""
-    from physanim_jax.play.rollout import default_duration, load_motions_for, play
-    from physanim_jax.train.policy import load_policy
+    """`play`'s result for the checkpoint, clip and span the command line names."""
+    from physanim_jax import api
 
-    policy = load_policy(args.checkpoint, args.step)
-    motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
-    duration = args.duration
-    if 0 <= args.clip < len(motions):
-        duration = default_duration(motions[args.clip], duration, args.joystick is not None)
-    _status(f"simulating clip {args.clip}" + ("" if duration is None else f" for {duration:g} s"))
-    return play(policy, motions, clip=args.clip, start_frame=args.frame, duration=duration, joystick=args.joystick)
+    _status(f"simulating clip {args.clip}")
+    return api.play(args.checkpoint, clip=args.clip, frame=args.frame, duration=args.duration, motions=args.motion or (), joystick=args.joystick, step=args.step)
 
 
 def _status(text: str) -> None:
@@ -173,42 +166,23 @@ def _view(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    from physanim_jax import api
     from physanim_jax.io import atomic_write_text, refuse_existing, strict_json
-    from physanim_jax.play.rollout import load_motions_for
-    from physanim_jax.train.evaluate import (
-        EvalConfig,
-        format_table,
-        make_tracking_evaluator,
-        parse_pushes,
-        policy_actor,
-        zero_actor,
-    )
+    from physanim_jax.train.evaluate import format_table, parse_pushes
     from physanim_jax.train.metrics import EngineLog
-    from physanim_jax.train.policy import load_policy
 
     refuse_existing([args.out], args.force)
-    config = EvalConfig(starts=args.starts, horizon_seconds=args.horizon, push_newtons=parse_pushes(args.push))
-    policy = load_policy(args.checkpoint, args.step)
-    motions = load_motions_for(policy, args.motion) if args.motion else policy.motions
-    env = policy.make_env(motions)
-    joystick = None
-    if args.joystick:
-        from physanim_jax.kinematic.joystick import load_joystick
-
-        joystick = load_joystick(args.joystick, env.controller.inputs)
-    evaluate = make_tracking_evaluator(env, config, joystick=joystick)
-    sets = len(config.push_newtons)
-    _status(f"simulating {config.starts} start(s) x {len(motions)} clip(s), {config.horizon_seconds:g} s each" + (f", unpushed and pushed at {sets} force(s)" if sets else ""))
+    pushes = parse_pushes(args.push)
+    _status(f"simulating {args.starts} start(s) per clip, {args.horizon:g} s each" + (f", unpushed and pushed at {len(pushes)} force(s)" if pushes else ""))
     # A diverged episode counts as a fall; MuJoCo's warning about it goes beside the figures.
     with EngineLog(Path(args.out).resolve().parent) as engine:
-        if args.policy == "zero":
-            clips = evaluate(zero_actor(env.action_size), None, seed=args.seed)
-        else:
-            clips = evaluate(policy_actor(policy.networks), (policy.params, policy.normalizer), seed=args.seed)
-    print(format_table(clips))
+        result = api.evaluate(
+            args.checkpoint, starts=args.starts, horizon=args.horizon, push=pushes, motions=args.motion or (),
+            joystick=args.joystick, policy=args.policy, step=args.step, seed=args.seed,
+        )
+    print(format_table(result["clips"]))
     if engine.count:
         print(f"{engine.count} MuJoCo warning(s) in {engine.path}")
-    result = {"run": str(policy.path.parent.parent), "step": policy.step, "policy": args.policy, "config": dataclasses.asdict(config), "clips": clips}
     atomic_write_text(args.out, strict_json(result, indent=1) + "\n")  # an undefined figure is null
     print(f"Wrote {args.out}")
     return 0
@@ -405,7 +379,7 @@ def make_parser() -> argparse.ArgumentParser:
         help="also play each start with horizontal torso pushes of each of these forces (e.g. 100 or 50,100,200,300), 0.2 s every 2 s;"
         " reports survival and recovery time per force",
     )
-    ev.add_argument("--policy", choices=("trained", "zero"), default="trained", help="the checkpoint's deterministic policy, or zero actions (the baseline)")
+    ev.add_argument("--policy", choices=POLICIES, default="trained", help="the checkpoint's deterministic policy, or zero actions (the baseline)")
     ev.add_argument("--seed", type=int, default=0, help="seeds the push directions and the controller's random input")
     _joystick_arg(ev)
     ev.add_argument("--step", type=int, help="checkpoint step (default: the latest)")

@@ -26,14 +26,15 @@ jax.config.update("jax_hlo_source_file_canonicalization_regex", r".*/")
 
 @pytest.fixture(scope="session")
 def trained_result(tmp_path_factory):
-    """One tiny real training run (two iterations, checkpoints at both), shared by the export
-    and playback tests, as its `TrainResult`, with TensorBoard on; treat its folder as read-only
+    """One tiny real training run (two iterations, checkpoints at both) through the Python API,
+    shared by the export and playback tests, as its `TrainResult`, with TensorBoard on; treat its folder as read-only
     (copy it to damage it)."""
     from training_runs import tiny_config
 
-    from physanim_jax.train.loop import train
+    from physanim_jax import api
 
-    return train(tiny_config(iterations=2, checkpoint_every=1, eval_starts=2, tensorboard=True), tmp_path_factory.mktemp("trained_run"))
+    config = tiny_config(iterations=2, checkpoint_every=1, eval_starts=2, tensorboard=True)
+    return api.train(config, tmp_path_factory.mktemp("trained_run"), render=False)
 
 
 @pytest.fixture(scope="session")

@@ -26,7 +26,7 @@ LAYERS = (
     ("checkpoints",),
     ("train",),
     ("export", "play"),
-    ("app",),
+    ("app", "api"),
     ("cli",),
 )
 """Each module's first name below `physanim_jax` (its package, or the module itself), by layer."""

@@ -19,8 +19,10 @@ def test_backends_step_the_same_model_to_the_same_state_pushed_and_scaled_alike(
     """From the same airborne states and PD targets, MJX (float32) and the C engine (float64)
     agree over three control steps (12 physics steps): one ragdoll nominal, one with a push on a
     hand and one on the chest, each with friction and masses scaled per simulation (MJX replaces
-    the model's fields inside the vmapped step; the C engine sets per-simulation model fields and
-    recomputes its constants). One batch, so MJX compiles one program.
+    the model's fields inside its step; the C engine sets per-simulation model fields and
+    recomputes its constants). MJX steps one simulation at a time with the model's fields as
+    arguments, so one program serves the three rows (vmapped it compiles far longer, and vmap
+    changes no arithmetic); the C engine steps the three as one batch.
 
     In the air and with servos below their force limits the two solve the same equations and
     differ by rounding only (MJX and the state between calls are float32): measured 1.2e-7 on
@@ -47,9 +49,20 @@ def test_backends_step_the_same_model_to_the_same_state_pushed_and_scaled_alike(
             out.append(kin)
         return out
 
+    def roll_one_at_a_time(physics):
+        step = jax.jit(physics.step)
+        rows = []
+        for e in range(3):
+            state, kins = physics.init(qpos[e], qvel[e]), []
+            for _ in range(3):
+                state, kin = step(state, ctrl[e], xfrc[e], jax.tree.map(lambda x: x[e], scales))
+                kins.append(kin)
+            rows.append(kins)
+        return [jax.tree.map(lambda *k: jnp.stack(k), *step_kins) for step_kins in zip(*rows)]
+
     c = make_mujoco_physics(model, substeps, nthread=1)
     c_kin = roll(c, scales, xfrc)
-    for k_mjx, k_c in zip(roll(make_mjx_physics(model, substeps), scales, xfrc), c_kin):
+    for k_mjx, k_c in zip(roll_one_at_a_time(make_mjx_physics(model, substeps)), c_kin):
         np.testing.assert_allclose(np.asarray(k_mjx.qpos), np.asarray(k_c.qpos), atol=1e-4)
         np.testing.assert_allclose(np.asarray(k_mjx.xpos), np.asarray(k_c.xpos), atol=1e-4)
         np.testing.assert_allclose(np.asarray(k_mjx.subtree_com), np.asarray(k_c.subtree_com), atol=1e-4)
