@@ -202,6 +202,13 @@ class ExperimentConfig:
     """Show a live progress bar (env-steps/s, time left)."""
     tensorboard: bool = True
     """Also write TensorBoard event files (metrics.jsonl and metrics.csv are always written)."""
+    wandb: bool = False
+    """Also log to Weights & Biases (the `tracking` extra): the same scalars against env steps,
+    the checkpoint renders and the config. W&B's own environment variables choose where
+    (`WANDB_MODE=offline` keeps the run in run_dir/wandb for `wandb sync`; `WANDB_ENTITY`); a
+    resumed run continues its W&B run."""
+    wandb_project: str = "physanim-jax"
+    """The W&B project the run logs to."""
     plot: bool = True
     """Write training_curves.png at the end of the run."""
     distributed: bool = False

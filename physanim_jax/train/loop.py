@@ -166,13 +166,20 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
     start = int(state.iteration)
     budget = math.inf if exp.time_budget_minutes is None else 60.0 * exp.time_budget_minutes
     evaluate = make_checkpoint_evaluation(env, trainer.networks, exp) if lead else None
-    render = make_render(env, trainer.networks, exp) if make_render is not None and lead and exp.tensorboard else None
+    render = make_render(env, trainer.networks, exp) if make_render is not None and lead and (exp.tensorboard or exp.wandb) else None
 
     metrics: dict = {}
     try:
         with (
             _preemption() as caught,
-            MetricsLogger(run_dir, start_step=start * batch, tensorboard=exp.tensorboard, enabled=lead, hparams=config_dict) as log,
+            MetricsLogger(
+                run_dir,
+                start_step=start * batch,
+                tensorboard=exp.tensorboard,
+                enabled=lead,
+                hparams=config_dict,
+                wandb_project=exp.wandb_project if exp.wandb else None,
+            ) as log,
             Progress(num_iterations * batch, initial=start * batch, enabled=exp.progress and lead) as progress,
             EngineLog(run_dir) as engine,
         ):

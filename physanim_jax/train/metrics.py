@@ -12,6 +12,7 @@ import io
 import json
 import math
 import os
+import secrets
 import sys
 import threading
 import time
@@ -25,6 +26,13 @@ JSONL_NAME = "metrics.jsonl"
 CSV_NAME = "metrics.csv"
 ENGINE_LOG_NAME = "engine.log"
 TENSORBOARD_DIR = "tensorboard"
+
+WANDB_ID_NAME = "wandb_run_id.txt"
+"""The file in a run folder naming its W&B run, so a resumed run logs to the same one."""
+
+WANDB_STEP = "env_steps"
+"""The x-axis of every W&B chart: W&B's own step must only grow, and a resumed run logs again
+from its checkpoint's env step, so rows carry the env step as a metric instead."""
 _RESERVED = ("step", "time")
 
 
@@ -103,6 +111,9 @@ class MetricsLogger:
 
     hparams: the run's config (nested dicts, as `train.config.to_dict` makes it): a fresh run writes it to TensorBoard as
     hyperparameters (the HParams dashboard, one dotted key each) and as text (tag "config"), once.
+
+    wandb_project: also log the rows and images to Weights & Biases, in this project (None: not), with the config as the
+    W&B run's config; the run's id is kept in run_dir/wandb_run_id.txt and its files in run_dir/wandb.
     """
 
     def __init__(
@@ -112,9 +123,11 @@ class MetricsLogger:
         tensorboard: bool = True,
         enabled: bool = True,
         hparams: Mapping[str, Any] | None = None,
+        wandb_project: str | None = None,
     ):
         self.enabled = enabled
         self._closed = False
+        self._wandb = None
         if not enabled:  # another process of a multi-host run writes the logs
             return
         self.run_dir = Path(run_dir)
@@ -143,9 +156,13 @@ class MetricsLogger:
                 self._writer = self._open_tensorboard()
                 if hparams is not None and self.start_step == 0:
                     self._hyperparameters(hparams)
+            if wandb_project is not None:
+                self._wandb = self._open_wandb(wandb_project, hparams)
         except BaseException:
             self._jsonl.close()
             self._csv.close()
+            if self._writer is not None:
+                self._writer.close()
             raise
 
     def _open_tensorboard(self):
@@ -165,6 +182,29 @@ class MetricsLogger:
         # would truncate the last one's file; the pid and zero-padded start step keep names distinct and in resume order.
         suffix = f".{os.getpid()}.{self.start_step:012d}"
         return SummaryWriter(logdir=str(tb_dir), purge_step=purge, flush_secs=10, filename_suffix=suffix)
+
+    def _open_wandb(self, project: str, config: Mapping[str, Any] | None):
+        """A W&B run in run_dir/wandb: the one this folder logged to before (resumed), else a new one."""
+        try:
+            import wandb
+        except ImportError as e:
+            raise ImportError("experiment.wandb=true needs wandb (pip install -e '.[tracking]')") from e
+        id_path = self.run_dir / WANDB_ID_NAME
+        run_id = id_path.read_text().strip() if id_path.is_file() and self.start_step > 0 else secrets.token_hex(4)
+        (self.run_dir / "wandb").mkdir(exist_ok=True)
+        run = wandb.init(
+            project=project,
+            id=run_id,
+            resume="allow",
+            name=self.run_dir.name,
+            dir=str(self.run_dir),
+            config=dict(config) if config is not None else None,
+            settings=wandb.Settings(console="off", silent=True),
+        )
+        atomic_write_text(id_path, run_id + "\n")
+        run.define_metric(WANDB_STEP)
+        run.define_metric("*", step_metric=WANDB_STEP)
+        return run
 
     def _hyperparameters(self, config: Mapping[str, Any]) -> None:
         from tensorboardX.summary import hparams
@@ -207,12 +247,20 @@ class MetricsLogger:
                 if math.isfinite(v):
                     self._writer.add_scalar(k, v, global_step=step)
             self._writer.flush()
+        if self._wandb is not None:
+            self._wandb.log({WANDB_STEP: step} | {k: v for k, v in values.items() if math.isfinite(v)})
 
     def image(self, step: int, tag: str, image: Any) -> None:
-        """An RGB image [H, W, 3] uint8 into TensorBoard (nothing without it)."""
-        if self._writer is not None and self.enabled:
+        """An RGB image [H, W, 3] uint8 into TensorBoard and W&B (nothing without them)."""
+        if not self.enabled:
+            return
+        if self._writer is not None:
             self._writer.add_image(tag, image, global_step=int(step), dataformats="HWC")
             self._writer.flush()
+        if self._wandb is not None:
+            import wandb
+
+            self._wandb.log({WANDB_STEP: int(step), tag: wandb.Image(image)})
 
     def _csv_cells(self, row: Mapping[str, Any]) -> list[str]:
         def cell(v: Any) -> str:
@@ -245,6 +293,8 @@ class MetricsLogger:
         self._csv.close()
         if self._writer is not None:
             self._writer.close()
+        if self._wandb is not None:
+            self._wandb.finish()
 
     def __enter__(self) -> Self:
         return self

@@ -10,6 +10,7 @@ import pytest
 from shared_data import DATA
 
 from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
+from physanim_jax.env.config import PerturbationConfig
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
 
@@ -26,7 +27,9 @@ def cmu_character():
 
 @pytest.fixture(scope="session")
 def cmu_env(cmu_character):
-    return DReConEnv(*cmu_character, EnvConfig(physics="mjx"))
+    # Unperturbed: per-env friction and masses make MJX's program a quarter slower to compile,
+    # and what they do is MJX's physics step, compared with the C engine's in test_backends.py.
+    return DReConEnv(*cmu_character, EnvConfig(physics="mjx", perturbation=PerturbationConfig(enabled=False)))
 
 
 @pytest.fixture(scope="session")

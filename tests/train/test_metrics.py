@@ -251,3 +251,37 @@ def test_a_training_run_logs_its_config_as_hyperparameters(trained_run):
     (hp,) = hyperparameters(trained_run)
     assert hp["ppo.learning_rate"] == pytest.approx(config["ppo"]["learning_rate"]) and hp["env.kinematic"] == config["env"]["kinematic"]
     assert hp["env.failure_starts.enabled"] is config["env"]["failure_starts"]["enabled"] and len(hp) > 50
+
+
+def test_wandb_offline_logs_the_rows_images_and_config_and_a_resume_continues_the_run(tmp_path, monkeypatch):
+    """experiment.wandb's logger with W&B offline (nothing leaves the machine): the same scalars
+    against env steps (non-finite ones left out, as for TensorBoard), the checkpoint render as
+    an image, the config once; a resumed logger writes to the same W&B run id."""
+    pytest.importorskip("wandb")
+    from wandb_files import wandb_config, wandb_history
+
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    config = {"ppo": {"learning_rate": 3e-4}, "experiment": {"seed": 1}}
+    with MetricsLogger(tmp_path, tensorboard=False, hparams=config, wandb_project="physanim-test") as log:
+        log.log(128, {"loss/total": 1.5, "episode/length": 20.0, "bad": math.nan})
+        log.image(128, "eval/render", np.full((8, 8, 3), 200, np.uint8))
+        log.log(256, {"loss/total": 1.25})
+    run_id = (tmp_path / "wandb_run_id.txt").read_text().strip()
+    with MetricsLogger(tmp_path, start_step=128, tensorboard=False, hparams=config, wandb_project="physanim-test") as log:
+        log.log(256, {"loss/total": 1.0})
+    assert (tmp_path / "wandb_run_id.txt").read_text().strip() == run_id
+    runs = sorted((tmp_path / "wandb").glob("offline-run-*"))
+    assert len(runs) == 2 and all(r.name.endswith(run_id) for r in runs)
+
+    rows = wandb_history(tmp_path)
+    scalars = [(r["env_steps"], r["loss/total"]) for r in rows if "loss/total" in r]
+    assert scalars == [(128, 1.5), (256, 1.25), (256, 1.0)] and not any("bad" in r for r in rows)
+    (image,) = [r for r in rows if "eval/render/_type" in r]
+    assert image["eval/render/_type"] == "image-file" and image["env_steps"] == 128
+    assert wandb_config(tmp_path)["ppo"] == {"learning_rate": 3e-4}
+
+
+def test_wandb_off_writes_no_wandb_folder(tmp_path):
+    with MetricsLogger(tmp_path, tensorboard=False) as log:
+        log.log(1, {"x": 1.0})
+    assert not (tmp_path / "wandb").exists() and not (tmp_path / "wandb_run_id.txt").exists()
