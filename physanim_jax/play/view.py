@@ -2,15 +2,20 @@
 
 The reference and the simulated ragdoll (their colliders: capsules, boxes, spheres) over a
 checker floor, a timeline to scrub, play/pause, speed, and the tracking error plotted under it,
-falls marked. three.js (r160, MIT, `assets/viewer/`) is inlined and imported from a Blob URL, and
-the frames are inlined as JSON, so the file opens anywhere with no network and no server.
+falls marked. A character imported from glTF is also drawn as itself: the play result's glTF
+(its own mesh, skin and textures, animated by the simulation, as `play --out result.glb`
+writes it) is inlined and skinned by three.js's GLTFLoader, the ragdolls then an option. three.js
+(r160, MIT, `assets/viewer/`) is inlined and imported from Blob URLs, and the frames are inlined
+as JSON, so the file opens anywhere with no network and no server.
 """
 
 from __future__ import annotations
 
+import base64
 import html
 import os
 import re
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -23,6 +28,8 @@ if TYPE_CHECKING:
     from physanim_jax.play.rollout import PlayResult
 
 VIEWER = ASSETS / "viewer"
+MODULES = ("three.module.min.js", "BufferGeometryUtils.js", "GLTFLoader.js")
+"""The inlined ES modules, each importing only those before it (the page rewrites the specifiers)."""
 GEOM_KINDS = {2: "sphere", 3: "capsule", 6: "box"}
 """MuJoCo geom types (mjGEOM_SPHERE, CAPSULE, BOX) the ragdoll builder makes, by viewer name."""
 
@@ -95,16 +102,43 @@ def check_html(out: str | os.PathLike) -> Path:
     return out
 
 
-def write_view(result: PlayResult, out: str | os.PathLike, title: str, reference_only: bool = False) -> Path:
-    """The viewer of `result` as one HTML file, written atomically (`view_data`'s `reference_only`)."""
+def character_gltf(result: PlayResult, reference_only: bool = False) -> bytes | None:
+    """The play result as the character's own glTF (.glb bytes: mesh, skin, textures, and the
+    simulated and reference tracks as animations), or None when the rig has no glTF file to
+    skin (imported from another format). `reference_only`: the reference track alone."""
+    from physanim_jax.play.write import gltf_source
+    from physanim_jax.rig.gltf import save_gltf
+
+    source = gltf_source(result.rig)
+    if source is None:
+        return None
+    tracks = {"reference": result.reference} if reference_only else {"simulated": result.simulated, "reference": result.reference}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "character.glb"
+        save_gltf(result.rig, tracks, path, source=source)
+        return path.read_bytes()
+
+
+def write_view(result: PlayResult, out: str | os.PathLike, title: str, reference_only: bool = False, mesh: bool = True) -> Path:
+    """The viewer of `result` as one HTML file, written atomically (`view_data`'s `reference_only`;
+    `mesh`: draw a glTF character's own skinned mesh, `character_gltf`, where it has one)."""
     from physanim_jax.io import atomic_write_text
 
     out = check_html(out)
     page = (VIEWER / "viewer.html").read_text(encoding="utf-8")
-    three = (VIEWER / "three.module.min.js").read_text(encoding="utf-8")
-    data = _script_json(view_data(result, title, reference_only))
-    parts = {"TITLE": html.escape(title), "DATA": data, "THREE": _script_text(three)}
+    data = view_data(result, title, reference_only)
+    glb = character_gltf(result, reference_only) if mesh else None
+    data["mesh"] = None if glb is None else {"track": "reference" if reference_only else "simulated"}
+    modules = [_script_text((VIEWER / name).read_text(encoding="utf-8")) for name in MODULES]
+    parts = {
+        "TITLE": html.escape(title),
+        "DATA": _script_json(data),
+        "THREE": modules[0],
+        "GEOMETRY_UTILS": modules[1],
+        "GLTF_LOADER": modules[2],
+        "MESH": "" if glb is None else base64.b64encode(glb).decode("ascii"),
+    }
     # One pass: the inlined texts are never searched for placeholders themselves.
-    page = re.sub(r"__(TITLE|DATA|THREE)__", lambda m: parts[m.group(1)], page)
+    page = re.sub(r"__(TITLE|DATA|THREE|GEOMETRY_UTILS|GLTF_LOADER|MESH)__", lambda m: parts[m.group(1)], page)
     atomic_write_text(out, page)
     return out

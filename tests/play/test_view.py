@@ -5,28 +5,13 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
-import subprocess
 
 import numpy as np
 import pytest
+from chromium import CHROMIUM, draw
+from shared_data import DATA
 
 from physanim_jax.cli import main
-
-CHROMIUM = shutil.which("chromium")
-# As the machine notes advise for a root, offline Chromium; every host resolves to nothing and
-# every request goes to a dead proxy, so the page must need no network at all.
-FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9", "--virtual-time-budget=10000", "--window-size=800,600",
-]  # fmt: skip
-# Records every console.error, uncaught error and unhandled rejection on <html data-errors>.
-WATCH = """<script>
-const note = (m) => { document.documentElement.dataset.errors = (document.documentElement.dataset.errors || "") + m + "|"; };
-const error = console.error; console.error = (...a) => { note(a.join(" ")); error(...a); };
-addEventListener("error", (e) => note(e.message)); addEventListener("unhandledrejection", (e) => note(String(e.reason)));
-</script>"""
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +19,29 @@ def page(trained_run, tmp_path_factory):
     out = tmp_path_factory.mktemp("view") / "result.html"
     assert main(["view", str(trained_run), "--duration", "0.5", "--out", str(out)]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def cesium_result():
+    """A play result of CesiumMan (a glTF character with a skinned, textured mesh) whose
+    simulation is its clip's first second, as the ragdoll plays it (no policy needed to show
+    that the page draws the mesh where the ragdoll is)."""
+    from physanim_jax.play.rollout import play_result
+    from physanim_jax.ragdoll import build_ragdoll
+    from physanim_jax.ragdoll.mapping import motion_to_qpos
+    from physanim_jax.rig import load
+
+    rig, motions = load(DATA / "gltf" / "CesiumMan.glb")
+    ragdoll = build_ragdoll(rig, motions)
+    q = motion_to_qpos(ragdoll, motions[0])[:31]
+    return play_result(ragdoll, q, q, np.zeros(len(q)), motions[0].fps, motions[0].name)
+
+
+@pytest.fixture(scope="module", params=[True, False], ids=["mesh", "ragdolls"])
+def cesium_page(cesium_result, tmp_path_factory, request):
+    from physanim_jax.play.view import write_view
+
+    return write_view(cesium_result, tmp_path_factory.mktemp("cesium") / "cesium.html", "CesiumMan", mesh=request.param)
 
 
 def embedded(page) -> dict:
@@ -54,25 +62,57 @@ def test_the_page_holds_everything_it_draws(page):
     np.testing.assert_allclose(frame["reference"], frame["simulated"], atol=1e-3)
 
 
+def test_a_gltf_character_page_carries_its_own_mesh_and_a_bvh_one_none(cesium_page, page):
+    import base64
+
+    from pygltflib import GLTF2
+
+    data, text = embedded(cesium_page), cesium_page.read_text(encoding="utf-8")
+    assert embedded(page)["mesh"] is None  # the CMU walk: a BVH skeleton, no mesh to draw
+    if data["mesh"] is None:  # mesh=False: the ragdolls only
+        assert re.search(r'<script type="text/plain" id="mesh"></script>', text)
+        return
+    assert data["mesh"] == {"track": "simulated"}
+    glb = base64.b64decode(re.search(r'<script type="text/plain" id="mesh">([^<]*)</script>', text).group(1))
+    gltf = GLTF2.load_from_bytes(glb)
+    assert gltf.skins and gltf.meshes and gltf.images  # the character's own skinned, textured mesh
+    assert {"simulated", "reference"} <= {a.name for a in gltf.animations}
+
+
 def test_view_refuses_another_extension(trained_run, tmp_path, capsys):
     assert main(["view", str(trained_run), "--out", str(tmp_path / "r.png")]) == 2
     assert ".html" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
-def test_the_page_draws_offline_in_chromium(page, tmp_path):
+def screenshot(page, tmp_path) -> np.ndarray:
+    """The page drawn by headless, offline Chromium (`chromium.draw`): its 3D view's pixels
+    [H, W, 3], after checking that it drew with no console error."""
+    import io
+
     from PIL import Image
 
-    watched = tmp_path / "watched.html"
-    watched.write_text(page.read_text(encoding="utf-8").replace("<head>", "<head>" + WATCH, 1), encoding="utf-8")
-    url = watched.as_uri()
-    dom = subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'a'}", "--dump-dom", url], capture_output=True, text=True, timeout=120)
-    root = re.search(r"<html[^>]*>", dom.stdout).group(0)
-    assert "data-errors" not in root, root
-    assert 'data-ready="1"' in dom.stdout  # the module ran to its first drawn frame
-    shot = tmp_path / "shot.png"
-    subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'b'}", f"--screenshot={shot}", url], capture_output=True, timeout=120)
-    pixels = np.asarray(Image.open(shot).convert("RGB")).astype(int)[:440]  # the 3D view, above the controls
+    shot, errors = draw(page, tmp_path)
+    assert errors == "", errors
+    return np.asarray(Image.open(io.BytesIO(shot)).convert("RGB")).astype(int)[:440]  # the 3D view, above the controls
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+def test_a_gltf_character_is_drawn_as_its_skinned_mesh_in_chromium(cesium_page, tmp_path):
+    """CesiumMan's texture is olive green, white and blue; nothing else on the page is green
+    (floor grey, sky blue-grey, ragdolls orange and blue), so green pixels are the skinned mesh."""
+    pixels = screenshot(cesium_page, tmp_path)[40:]  # below the legend (its "simulated" is orange)
+    green = (pixels[..., 1] - pixels[..., 0] > 20) & (pixels[..., 1] - pixels[..., 2] > 40)
+    orange = (pixels[..., 0] > 180) & (pixels[..., 0] - pixels[..., 2] > 90)
+    if embedded(cesium_page)["mesh"] is None:
+        assert green.sum() == 0 and orange.sum() > 200  # the simulated ragdoll, no mesh
+    else:
+        assert green.sum() > 200 and orange.sum() == 0  # the mesh; its ragdoll starts hidden
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+def test_the_page_draws_offline_in_chromium(page, tmp_path):
+    pixels = screenshot(page, tmp_path)
     background = np.array([0xDF, 0xE7, 0xF0])
     assert (np.abs(pixels - background).sum(-1) > 60).mean() > 0.2  # floor and characters drew
     orange = (pixels[..., 0] > 180) & (pixels[..., 0] - pixels[..., 2] > 90)
