@@ -1,5 +1,7 @@
 """`physanim train` from an installed wheel, not an editable checkout: the configs travel with the
-package (`physanim_jax/configs/`, package data), so a run from an empty folder composes and trains."""
+package (`physanim_jax/configs/`, package data), so a run from an empty folder composes and trains;
+and the wheel's dependency ranges admit the tested set (constraints.txt), installed offline into a
+fresh virtual environment."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import importlib.util
 import shutil
 import subprocess
 import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -72,3 +75,28 @@ def test_train_from_an_installed_wheel(tmp_path):
     runs = [p.parent for p in (empty / "runs" / "smoke").glob("*/config.json") if not p.parent.is_symlink()]  # not `latest`
     assert len(runs) == 1, sorted(p.relative_to(empty) for p in empty.rglob("*"))
     assert (runs[0] / "checkpoints").is_dir()
+
+
+def test_the_wheel_installs_into_a_fresh_venv_from_its_ranges_alone(tmp_path):
+    """A new venv that sees this environment's packages (a .pth line; none of its .pth files run,
+    so not the editable checkout) and no index: pip resolves the wheel's ranges against them and
+    installs it, or fails naming the requirement a range refuses."""
+    if importlib.util.find_spec("setuptools") is None or importlib.util.find_spec("wheel") is None:
+        pytest.skip("setuptools and wheel are needed to build the wheel (pip install -e '.[test]')")
+    wheel = _build_wheel(tmp_path)
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    python = venv / "bin" / "python"
+    site = Path(subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"], capture_output=True, text=True, check=True).stdout.strip())
+    (site / "tested_set.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    cmd = [sys.executable, "-m", "pip", "--python", str(python), "install", "--no-index", "--no-build-isolation", "--quiet", str(wheel)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    probe = "import physanim_jax, importlib.metadata as m; print(physanim_jax.__file__); print(m.version('jax'))"
+    where = subprocess.run([python, "-c", probe], cwd=empty, capture_output=True, text=True, timeout=120, env={"PATH": "/usr/bin:/bin"})
+    assert where.returncode == 0, where.stderr[-3000:]
+    installed, jax_version = where.stdout.split()
+    assert Path(installed).resolve().is_relative_to(site.resolve()), installed
+    assert f"jax=={jax_version}" in (ROOT / "constraints.txt").read_text().splitlines()
