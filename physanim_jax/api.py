@@ -65,7 +65,6 @@ def evaluate(
     survival and recovery per clip, over `starts` evenly spaced starts of `horizon` seconds (None: `EvalConfig`'s 16 and 10); on the
     run's own clips or `motions` (files of its rig); a steered run follows its random input or
     the `joystick` script. Returns what `evaluate` writes to evaluation.json."""
-    from physanim_jax.play.rollout import load_motions_for
     from physanim_jax.train.evaluate import EvalConfig, make_tracking_evaluator, parse_pushes, policy_actor, zero_actor
 
     if policy not in POLICIES:
@@ -74,7 +73,7 @@ def evaluate(
     given = {"starts": starts, "horizon_seconds": horizon}
     pushes = parse_pushes(push) if isinstance(push, str) else push
     config = EvalConfig(push_newtons=pushes, **{k: v for k, v in given.items() if v is not None})
-    clips_of = load_motions_for(loaded, motions) if motions else loaded.motions
+    clips_of = _clips(loaded, motions)
     env = loaded.make_env(clips_of)
     script = None
     if joystick is not None:
@@ -120,11 +119,11 @@ def play(
     unless `duration` or a `joystick` script says otherwise), as a `PlayResult`: the simulated
     and reference motions on the original rig, the tracking error, where it fell.
     `play.write.write_result(result, path)` writes it as `play --out` does."""
-    from physanim_jax.play.rollout import default_duration, load_motions_for
+    from physanim_jax.play.rollout import default_duration
     from physanim_jax.play.rollout import play as play_policy
 
     loaded = _loaded(run, step)
-    clips_of = load_motions_for(loaded, motions) if motions else loaded.motions
+    clips_of = _clips(loaded, motions)
     if 0 <= clip < len(clips_of):
         duration = default_duration(clips_of[clip], duration, joystick is not None)
     return play_policy(loaded, clips_of, clip=clip, start_frame=frame, duration=duration, joystick=joystick)
@@ -135,3 +134,10 @@ def _loaded(run, step: int | None) -> LoadedPolicy:
     from physanim_jax.train.policy import LoadedPolicy, load_policy
 
     return run if isinstance(run, LoadedPolicy) else load_policy(run, step)
+
+
+def _clips(loaded: LoadedPolicy, motions: Sequence[str | os.PathLike]) -> list:
+    """The clips to play: `motions` (files of the policy's rig), else the ones it trained on."""
+    from physanim_jax.play.rollout import load_motions_for
+
+    return load_motions_for(loaded, motions) if motions else loaded.motions
