@@ -21,6 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from physanim_jax.env.drecon import DReConEnv
+from physanim_jax.env.wrappers import AutoReset
 
 
 def _spaces(env: DReConEnv) -> tuple[spaces.Box, spaces.Box]:
@@ -49,9 +50,7 @@ class GymnasiumEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if seed is not None or self._key is None:
-            self._key = jax.random.key(int(self.np_random.integers(2**31)) if seed is None else seed)
-        self._key, key = jax.random.split(self._key)
+        self._key, key = _episode_key(self._key, self.np_random, seed)
         self._state = self._reset(key)
         return np.asarray(self._state.obs, np.float32), {}
 
@@ -59,6 +58,14 @@ class GymnasiumEnv(gymnasium.Env):
         self._state = self._step(self._state, jnp.asarray(action, jnp.float32))
         s = self._state
         return np.asarray(s.obs, np.float32), float(s.reward), bool(s.terminated), bool(s.truncated), _info(s)
+
+
+def _episode_key(key, np_random, seed: int | None):
+    """(the adapter's next key, this reset's key): a given seed restarts the sequence, as does a
+    first reset (from Gymnasium's `np_random`); else the sequence goes on."""
+    if seed is not None or key is None:
+        key = jax.random.key(int(np_random.integers(2**31)) if seed is None else seed)
+    return jax.random.split(key)
 
 
 class GymnasiumVectorEnv(gymnasium.vector.VectorEnv):
@@ -76,23 +83,14 @@ class GymnasiumVectorEnv(gymnasium.vector.VectorEnv):
         self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
         self._reset = jax.jit(lambda key: jax.vmap(env.reset)(jax.random.split(key, num_envs)))
-        self._step = jax.jit(self._same_step_reset)
+        # The package's own auto-reset (only the rows that ended reset), keeping the ended states.
+        self._step = jax.jit(jax.vmap(AutoReset(env).step_and_ended))
         self._key = None
         self._states = None
 
-    def _same_step_reset(self, states, actions):
-        ended = jax.vmap(self.env.step)(states, actions)
-        keys = jax.vmap(jax.random.split)(ended.rng)
-        fresh = jax.vmap(self.env.reset)(keys[:, 1])
-        done = ended.done > 0
-        pick = lambda f, e: jnp.where(done.reshape((-1,) + (1,) * (f.ndim - 1)), f, e)
-        return jax.tree.map(pick, fresh, ended).replace(rng=keys[:, 0]), ended
-
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        if seed is not None or self._key is None:
-            self._key = jax.random.key(int(self.np_random.integers(2**31)) if seed is None else seed)
-        self._key, key = jax.random.split(self._key)
+        self._key, key = _episode_key(self._key, self.np_random, seed)
         self._states = self._reset(key)
         return np.asarray(self._states.obs, np.float32), {}
 

@@ -36,11 +36,16 @@ class AutoReset:
         return self.env.reset(key)
 
     def step(self, state, action: jax.Array, start_weights=None):
-        state = self.env.step(state, action)
-        key, sub = jax.random.split(state.rng)
+        return self.step_and_ended(state, action, start_weights)[0]
+
+    def step_and_ended(self, state, action: jax.Array, start_weights=None):
+        """(`step`'s state, the stepped state before any restart): the second keeps an ended
+        episode's last observation (Gymnasium's `final_obs`)."""
+        ended = self.env.step(state, action)
+        key, sub = jax.random.split(ended.rng)
         args = (sub,) if start_weights is None else (sub, start_weights)
-        fresh = where_due(state.done > 0, self.env.reset, args, state, self.reset_share)
-        return fresh.replace(reward=state.reward, terminated=state.terminated, truncated=state.truncated, metrics=state.metrics, rng=key)
+        fresh = where_due(ended.done > 0, self.env.reset, args, ended, self.reset_share)
+        return fresh.replace(reward=ended.reward, terminated=ended.terminated, truncated=ended.truncated, metrics=ended.metrics, rng=key), ended
 
 
 class Batched:
