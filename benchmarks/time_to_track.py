@@ -13,7 +13,8 @@ survival at each force; then the final policy's per-clip table beside the zero-a
 (with each force's recovery time). The rows are also written to
 RUN/time_to_track.json. Overrides take the config's dotted names, e.g. `ppo.num_envs=128`; with
 `env.kinematic=motion_matching` (or state_machine) the episodes follow the controller's random
-input, and the rows add the simulated character's velocity and heading error against it.
+input, and the rows add the simulated character's velocity and heading error against it and its
+facing error against the reference's heading.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def print_row(row: dict, forces: tuple[float, ...]) -> None:
     pushed = "".join(f" {100 * row[f'eval/push_survival_{n:g}N']:>7.0f}%" for n in forces) or f" {'-':>8}"
     command = ""
     if "eval/velocity_error_m_s" in row:  # a controller with inputs: how well the command is followed
-        command = f" {row['eval/velocity_error_m_s']:>11.2f} {row['eval/heading_error_deg']:>11.0f}"
+        command = f" {row['eval/velocity_error_m_s']:>11.2f} {row['eval/heading_error_deg']:>11.0f} {row['eval/facing_error_deg']:>10.0f}"
     print(
         f"{row['minutes']:>8.1f} {row['env_steps']:>12,} {100 * row['eval/survival']:>8.0f}% {row['eval/seconds_survived']:>9.1f}"
         f" {row['eval/position_error_cm']:>10.1f}{pushed}{command}",
@@ -99,7 +100,7 @@ def main() -> None:
     act = policy_actor(make_networks(env.observation_size, env.action_size, config.ppo))
     zero = evaluate(zero_actor(env.action_size), None)
     print(f"{rig.name}: {len(motions)} clip(s), {env.ragdoll.num_dof} DoF, {env.observation_size} observations; budget {args.minutes:g} min")
-    command = f" {'vel err m/s':>11} {'heading deg':>11}" if env.controller.inputs else ""
+    command = f" {'vel err m/s':>11} {'heading deg':>11} {'facing deg':>10}" if env.controller.inputs else ""
     pushed = "".join(f" {f'{n:g} N':>8}" for n in forces) or f" {'pushed':>8}"
     print(f"{'minutes':>8} {'env steps':>12} {'survival':>9} {'s alive':>9} {'pos err cm':>10}{pushed}{command}")
     rows = [summary_row(0.0, 0, zero) | {"policy": "zero"}]

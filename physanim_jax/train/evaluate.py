@@ -150,7 +150,8 @@ def start_states(library: ClipLibrary, starts: int) -> PlaybackState:
 
 def tracking_errors(env, state) -> dict:
     """Per-frame errors of one env state (unbatched), world frame: mean body-origin distance (m),
-    mean absolute hinge-angle difference (rad), horizontal root distance (m); for a controller
+    mean absolute hinge-angle difference (rad), horizontal root distance (m), absolute heading
+    difference (rad); for a controller
     with inputs also the horizontal COM velocities [2] of both characters and the controller's
     desired velocity [2] (m/s, world), which `summarise` compares."""
     sim = features(env.tables, env.physics.kinematics(state.physics))
@@ -161,6 +162,7 @@ def tracking_errors(env, state) -> dict:
         "position": jnp.mean(jnp.linalg.norm(sim.body_pos - ref.body_pos, axis=-1)),
         "joint": jnp.mean(jnp.abs(q_sim[env.qpos_adr] - q_ref[env.qpos_adr])),
         "root": jnp.linalg.norm(sim.body_pos[0, :2] - ref.body_pos[0, :2]),
+        "facing": jnp.abs(planar.wrap(sim.heading - ref.heading)),
     }
     if env.controller.inputs:
         out |= {"sim_velocity": sim.com_vel[:2], "ref_velocity": ref.com_vel[:2], "desired_velocity": env.controller.desired_velocity(state.reference)}
@@ -287,6 +289,7 @@ def summarise(
                 "p95": float(np.percentile(pooled, 95)) if pooled.size else math.nan,
             },
             "joint_error_deg": {"mean": float(per_episode("joint", 180.0 / math.pi).mean())},
+            "facing_error_deg": {"mean": float(per_episode("facing", 180.0 / math.pi).mean())},
             "root_drift_cm": {
                 "mean": float(per_episode("root", 100.0).mean()),
                 "max": float(100.0 * (root * a).max()) if a.any() else math.nan,
@@ -399,6 +402,7 @@ CLIP_COLUMNS = (
     ("s survived (mean/min)", lambda r: f"{r['seconds_survived']['mean']:.1f}/{r['seconds_survived']['min']:.1f}"),
     ("pos err cm (mean/p95)", lambda r: f"{r['position_error_cm']['mean']:.1f}/{r['position_error_cm']['p95']:.1f}"),
     ("joint err deg", lambda r: f"{r['joint_error_deg']['mean']:.1f}"),
+    ("facing err deg", lambda r: f"{r['facing_error_deg']['mean']:.1f}"),
     ("root drift cm (mean/max)", lambda r: f"{r['root_drift_cm']['mean']:.1f}/{r['root_drift_cm']['max']:.1f}"),
     ("push survival", lambda r: "-"),  # replaced by one column per force when there were pushes
     ("vel err m/s (sim/ref)", lambda r: "-" if r["command"] is None else "{simulated:.2f}/{reference:.2f}".format(**r["command"]["velocity_error_m_s"])),
@@ -448,6 +452,7 @@ def flat_metrics(clips: dict) -> dict:
         "eval/seconds_survived": lambda r: r["seconds_survived"]["mean"],
         "eval/position_error_cm": lambda r: r["position_error_cm"]["mean"],
         "eval/joint_error_deg": lambda r: r["joint_error_deg"]["mean"],
+        "eval/facing_error_deg": lambda r: r["facing_error_deg"]["mean"],
         "eval/root_drift_cm": lambda r: r["root_drift_cm"]["mean"],
     }
     out = {k: float(np.mean([f(r) for r in clips.values()])) for k, f in figures.items()}

@@ -11,6 +11,7 @@ import pytest
 from physanim_jax.env.config import RewardConfig
 from physanim_jax.env.features import features, reference_features
 from physanim_jax.env.rewards import drecon_reward, head_distance
+from physanim_jax.geometry import quat
 from physanim_jax.kinematic.clips import playback_pose, playback_reset
 
 
@@ -46,8 +47,8 @@ def reference_pose(cmu_c_env):
 def test_sim_at_the_reference_scores_the_maximum(scorer, reference_pose, cmu_c_env):
     controller, qpos, qvel = reference_pose
     reward, terms, dist, obs = scorer(qpos, qvel, controller)
-    assert float(reward) == pytest.approx(5.0, abs=1e-4)  # four DReCon terms and the drift term
-    for name in ("pos", "vel", "local", "com", "drift", "fall_factor"):
+    assert float(reward) == pytest.approx(6.0, abs=1e-4)  # four DReCon terms, the drift and the heading terms
+    for name in ("pos", "vel", "local", "com", "drift", "heading", "fall_factor"):
         assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
     assert float(dist) < 1e-5
     n_dof = 42
@@ -93,14 +94,33 @@ def test_drift_lowers_only_the_world_term(reference_pose, cmu_c_env, sim_feature
     sim = sim_features(qpos.at[1].add(0.1), qvel)
     ref = reference_features(env.reference, controller)
     ours, terms = drecon_reward(sim, ref, env.tables.head, RewardConfig())
-    paper, _ = drecon_reward(sim, ref, env.tables.head, dataclasses.replace(RewardConfig(), drift_weight=0.0))
-    for name in ("pos", "vel", "local", "com"):
+    paper, _ = drecon_reward(sim, ref, env.tables.head, dataclasses.replace(RewardConfig(), drift_weight=0.0, heading_weight=0.0))
+    for name in ("pos", "vel", "local", "com", "heading"):
         assert float(terms[name]) == pytest.approx(1.0, abs=1e-4), name
     assert float(terms["drift"]) == pytest.approx(np.exp(-RewardConfig().drift_scale * 0.1**2), abs=1e-3)
     fall = float(terms["fall_factor"])
     assert 0.5 < fall <= 1.0
     assert float(paper) == pytest.approx(4.0 * fall, abs=1e-3)
-    assert float(ours) == pytest.approx(fall * (4.0 + float(terms["drift"])), abs=1e-3)
+    assert float(ours) == pytest.approx(fall * (5.0 + float(terms["drift"])), abs=1e-3)
+
+
+def test_turning_about_the_com_lowers_only_the_heading_term(reference_pose, cmu_c_env, sim_features):
+    """The ragdoll turned 20 degrees about the vertical through its COM: the character-frame terms
+    and the drift term cannot see it, r_heading is exp(-heading_scale d^2)."""
+    controller, qpos, qvel = reference_pose
+    env = cmu_c_env
+    com = np.asarray(sim_features(qpos, qvel).com)
+    turn = np.radians(20.0)
+    spin = np.asarray(quat.from_axis_angle(np.array([0.0, 0.0, 1.0]), turn), np.float32)
+    root = com + quat.rotate(spin, np.asarray(qpos[:3]) - com)
+    turned = qpos.at[:3].set(root).at[3:7].set(quat.mul(spin, np.asarray(qpos[3:7])))
+    moved = qvel.at[:3].set(quat.rotate(spin, np.asarray(qvel[:3])))  # world linear; the angular part is local
+    sim = sim_features(turned, moved)
+    ref = reference_features(env.reference, controller)
+    _, terms = drecon_reward(sim, ref, env.tables.head, RewardConfig())
+    for name in ("pos", "vel", "local", "com", "drift"):
+        assert float(terms[name]) == pytest.approx(1.0, abs=1e-3), name
+    assert float(terms["heading"]) == pytest.approx(np.exp(-RewardConfig().heading_scale * turn**2), abs=1e-3)
 
 
 def test_head_displaced_over_a_metre_scores_no_reward_and_terminates(scorer, reference_pose, cmu_c_env):

@@ -28,7 +28,7 @@ from physanim_jax.train.evaluate import (
 )
 from physanim_jax.train.policy import load_policy
 
-FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm", "push_survival", "pushes", "command"}
+FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "facing_error_deg", "root_drift_cm", "push_survival", "pushes", "command"}
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_evaluate_command_writes_the_schema(trained_run, tmp_path, capsys):
     (name, row), = result["clips"].items()
     assert name in printed and "survival" in printed
     assert set(row) == FIGURES and row["starts"] == 3
-    for figure in ("seconds_survived", "position_error_cm", "joint_error_deg", "root_drift_cm"):
+    for figure in ("seconds_survived", "position_error_cm", "joint_error_deg", "facing_error_deg", "root_drift_cm"):
         assert all(math.isfinite(v) and v >= 0 for v in row[figure].values()), figure
     assert 0 <= row["survival"] <= 1 and 0 <= row["push_survival"] <= 1
     assert 0 < row["seconds_survived"]["min"] <= row["seconds_survived"]["mean"] <= 0.5 + 1e-6
@@ -135,6 +135,7 @@ def test_exact_replay_scores_zero_error_and_counts_the_clip_end_as_survival(env)
     assert row["seconds_survived"]["min"] < 3.0 < row["seconds_survived"]["mean"] < 10.0
     assert row["position_error_cm"]["mean"] < 1e-3 and row["position_error_cm"]["p95"] < 1e-3
     assert row["joint_error_deg"]["mean"] < 1e-3 and row["root_drift_cm"]["max"] < 1e-3
+    assert row["facing_error_deg"]["mean"] < 1e-3
 
 
 def test_a_pushed_zero_action_ragdoll_falls(env):

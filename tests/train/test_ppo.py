@@ -86,7 +86,7 @@ def test_one_iteration_of_the_ragdoll_task():
     state, metrics = trainer.iterate(state)
     metrics = jax.device_get(metrics)
     # Every reward term and every termination and truncation flag the env reports, by name.
-    expected = {f"reward/{t}" for t in ("pos", "vel", "local", "com", "drift", "fall_factor")}
+    expected = {f"reward/{t}" for t in ("pos", "vel", "local", "com", "drift", "heading", "fall_factor")}
     expected |= {f"termination/{t}" for t in ("head_distance", "diverged")} | {f"truncation/{t}" for t in ("clip_end", "time_limit")}
     expected |= {"loss/policy", "loss/value", "loss/entropy", "loss/approx_kl", "loss/clip_fraction", "episode/return", "value/explained_variance"}
     expected |= {"episode/pushes"}  # training's perturbations (on by default): pushes per finished episode
