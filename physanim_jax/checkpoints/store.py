@@ -410,10 +410,17 @@ class _QuietSaves:
                 sys.excepthook = self._hook
 
 
+def _local_parts(leaf: Any) -> list[np.ndarray]:
+    """The leaf whole, or (an array spread over processes) the shards this process holds."""
+    if getattr(leaf, "is_fully_addressable", True):
+        return [np.asarray(leaf)]
+    return [np.asarray(shard.data) for shard in leaf.addressable_shards]
+
+
 def _check_finite(path: Path, flat: dict[str, Any]) -> None:
     for name, leaf in flat.items():
-        a = np.asarray(leaf)
-        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        parts = _local_parts(leaf)
+        if np.issubdtype(parts[0].dtype, np.floating) and not all(np.all(np.isfinite(a)) for a in parts):
             # NaN cannot come from a healthy run: the env scores blown-up physics as zeros.
             raise CheckpointError(path, f"the state's {name} holds non-finite values (corrupted)")
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import copy
 import os
+import threading
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -129,8 +130,11 @@ def mjx_kinematics(model: mjx.Model, data: mjx.Data) -> Kinematics:
 def make_mjx_physics(model: mujoco.MjModel, substeps: int) -> Physics:
     """MuJoCo XLA: the state is an `mjx.Data`."""
     mjx = _import_mjx()
-    mx = mjx.put_model(model)
-    template = mjx.make_data(mx)
+    # This process's own device: MJX's default is jax.devices()[0], another process's in a
+    # distributed run.
+    device = jax.local_devices()[0]
+    mx = mjx.put_model(model, device=device)
+    template = mjx.make_data(mx, device=device)
 
     def init(qpos, qvel):
         return template.replace(qpos=jnp.asarray(qpos, template.qpos.dtype), qvel=jnp.asarray(qvel, template.qvel.dtype))
@@ -187,12 +191,15 @@ class _BatchPool:
     A callback may see any batch size (1 for an unbatched call, B under vmap); each size gets
     its own Batch of the same model, reused on every later call of that size, and a second one
     for calls with per-simulation `ModelScales` (`scaled`), so the nominal Batch never sees them.
+    `lock` is held for a whole call: the devices of one process (each stepping its shard under
+    `shard_map`) call back concurrently, with the same batch size, into the same Batch.
     """
 
     def __init__(self, model: mujoco.MjModel, nthread: int):
         self.model = model
         self.nthread = nthread
         self.shapes = _shapes(model)
+        self.lock = threading.Lock()
         self._batches: dict[tuple[int, bool], Any] = {}
 
     def get(self, n: int, scaled: bool = False):
@@ -295,7 +302,8 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
         def host(args, extra):
             arrays = {k: np.asarray(v) for k, v in args.items()}
             extra = jax.tree.map(np.asarray, extra)
-            return _run_batch(pool, substeps, arrays, extra.get("ctrl"), extra.get("xfrc"), extra.get("scales"))
+            with pool.lock:
+                return _run_batch(pool, substeps, arrays, extra.get("ctrl"), extra.get("xfrc"), extra.get("scales"))
 
         # "broadcast_all": under vmap the callback sees the whole batch at once, every argument
         # with the leading batch axes; unbatched it sees one simulation.

@@ -212,8 +212,9 @@ class ExperimentConfig:
     plot: bool = True
     """Write training_curves.png at the end of the run."""
     distributed: bool = False
-    """Call `jax.distributed.initialize()` first, for one run across several hosts (it detects
-    SLURM, Open MPI and other cluster launchers); only process 0 logs and plots."""
+    """Join the other processes of one run first (`train/distributed.py`: from JAX_COORDINATOR_ADDRESS,
+    JAX_NUM_PROCESSES and JAX_PROCESS_ID, or the cluster JAX detects: SLURM, Open MPI); only
+    process 0 logs and plots."""
 
     def __post_init__(self):
         check_fields(self, "experiment", EXPERIMENT_RANGES)

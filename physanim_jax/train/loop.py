@@ -34,6 +34,7 @@ from physanim_jax.ragdoll.builder import build_ragdoll
 from physanim_jax.rig.loaders import load
 from physanim_jax.rig.skeleton import Motion, Rig
 from physanim_jax.rig.symmetry import Symmetry, with_mirrors
+from physanim_jax.train import distributed
 from physanim_jax.train.config import TrainConfig, to_dict
 from physanim_jax.train.evaluate import EvalConfig, flat_metrics, make_tracking_evaluator, policy_actor
 from physanim_jax.train.metrics import EngineLog, MetricsLogger, Progress
@@ -117,8 +118,8 @@ def train(
     SIGTERM or SIGUSR1 (a cluster about to stop the job) ends the iteration in progress, writes
     its checkpoint and raises `Preempted`; the same call resumes.
     """
-    if config.experiment.distributed and not jax.distributed.is_initialized():
-        jax.distributed.initialize()
+    if config.experiment.distributed:
+        distributed.initialize()
     run_dir = Path(run_dir)
     try:
         with RunLock(run_dir) if jax.process_index() == 0 else contextlib.nullcontext():
@@ -143,6 +144,7 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
     character = Character.of(env, motions).to_dict()
     config_dict = to_dict(config)
 
+    distributed.meet("built")  # before the first collective (orbax's, opening the folder)
     ckpt = Checkpointer(run_dir / "checkpoints", keep=exp.keep_checkpoints)
     key = jax.random.key(exp.seed)
     if exp.resume and ckpt.latest_step() is not None:
@@ -169,6 +171,7 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
     render = make_render(env, trainer.networks, exp) if make_render is not None and lead and (exp.tensorboard or exp.wandb) else None
 
     metrics: dict = {}
+    stop = 0  # the signal that stops the run (any process's), 0 while none has
     try:
         with (
             _preemption() as caught,
@@ -195,21 +198,21 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
                 metrics["perf/engine_warnings"] = float(engine.count)
                 steps = (it + 1) * batch
                 trained = trained_before + time.perf_counter() - started
-                out_of_time = trained >= budget
-                stop = bool(caught)  # a signal arrived during this iteration: checkpoint it, then stop
+                # A signal arrived during this iteration (in any process): checkpoint it, then stop.
+                out_of_time, stop = distributed.agree(trained >= budget, caught[0] if caught else 0)
                 done = it + 1 == num_iterations or out_of_time or stop
                 checkpoint = (it + 1) % exp.checkpoint_every == 0 or done
                 progress_item = {"train_seconds": trained, "env_steps": steps}
                 if checkpoint:
                     check_state(state, it + 1, ckpt)  # restoring refuses a non-finite state: never saved
                 if checkpoint and evaluate is not None:
-                    progress_item["evaluation"] = evaluate(state)
+                    progress_item["evaluation"] = evaluate(_policy_on_host(state))
                     metrics |= flat_metrics(progress_item["evaluation"])
                 if (it + 1) % exp.log_every == 0 or done:
                     log.log(steps, metrics)
                 if checkpoint and render is not None:
                     try:
-                        log.image(steps, "eval/render", render(state))
+                        log.image(steps, "eval/render", render(_policy_on_host(state)))
                     except RuntimeError as e:  # no offscreen OpenGL here: said once, then no more renders
                         engine.note(f"checkpoint renders are off: {e}")
                         render = None
@@ -220,12 +223,13 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
                     on_iteration(steps, metrics, state)
                 if out_of_time or stop:
                     break
-            if caught:
-                raise Preempted(caught[0], int(state.iteration) * batch, ckpt.directory)
+            if stop:
+                raise Preempted(stop, int(state.iteration) * batch, ckpt.directory)
             if evaluate is not None and "eval/survival" in metrics:
                 # The zero-action baseline beside the last evaluation, on the same starts: zeroed
                 # weights give the deterministic policy's zero action, so nothing is compiled again.
-                zero = state.replace(params=jax.tree.map(jnp.zeros_like, state.params))
+                policy = _policy_on_host(state)
+                zero = policy.replace(params=jax.tree.map(np.zeros_like, policy.params))
                 metrics |= {k.replace("eval/", "zero_action/", 1): v for k, v in flat_metrics(evaluate(zero)).items()}
     finally:
         ckpt.close()
@@ -234,6 +238,13 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
 
         plot_run(run_dir)
     return TrainResult(state, int(state.iteration) * batch, metrics, run_dir)
+
+
+def _policy_on_host(state: TrainState) -> TrainState:
+    """`state` with its policy (parameters, normaliser) as NumPy: what process 0 evaluates and
+    renders alone."""
+    params, norm = distributed.on_host((state.params, state.normalizer))
+    return state.replace(params=params, normalizer=norm)
 
 
 PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1)

@@ -4,11 +4,13 @@
 auto-resetting environment, GAE, then `num_epochs` x `num_minibatches`
 SGD steps as nested scans, then the normaliser update. The host loop (`loop.py`) only logs and checkpoints between calls.
 
-Data parallel: the environment batch is sharded over every local device (a 1-D mesh, axis
-"data"); parameters, optimiser state and the normaliser are replicated. Under `jit`, XLA inserts
-the cross-device reductions (gradient means, normaliser sums), so one device is the degenerate
-case of the same program, and several hosts work the same once `jax.distributed.initialize()`
-has made their devices one global mesh.
+Data parallel: the environment batch is sharded over every device (a 1-D mesh, axis "data");
+parameters, optimiser state and the normaliser are replicated. Under `jit`, XLA inserts the
+cross-device reductions (gradient means, normaliser sums), so one device is the degenerate case
+of the same program, and several processes work the same once `jax.distributed` has made their
+devices one global mesh (`train/distributed.py`). The environments' reset and step run under
+`shard_map`, each device on its own shard: left to `jit`, a host callback (the C engine's
+physics) would gather every environment onto one device of one process.
 """
 
 from __future__ import annotations
@@ -126,17 +128,38 @@ def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
     )
 
 
+class ShardedEnv:
+    """A `Batched` env whose reset and step run per device under `shard_map` over the mesh's
+    "data" axis (each device resets and steps its own environments; the start weights are
+    replicated). Per environment the values are those of the unsharded batch."""
+
+    def __init__(self, batched: Batched, mesh: Mesh):
+        data, same = PartitionSpec("data"), PartitionSpec()
+        shard = lambda f, specs: jax.shard_map(f, mesh=mesh, in_specs=specs, out_specs=data, check_vma=False)
+        self._reset = shard(jax.vmap(batched.env.reset), (data,))
+        self._step = shard(batched.step, (data, data))
+        self._step_weighted = shard(batched.step, (data, data, same))
+
+    def reset(self, key: jax.Array, num_envs: int):
+        return self._reset(jax.random.split(key, num_envs))
+
+    def step(self, states, actions: jax.Array, start_weights=None):
+        if start_weights is None:
+            return self._step(states, actions)
+        return self._step_weighted(states, actions, start_weights)
+
+
 def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     """PPO on `env` (an unbatched `base.Env`, such as `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length.
 
     An env with a `start_sampler` (`DReConEnv` with `env.failure_starts` on) restarts its
     episodes from the sampler's failure-weighted distribution, computed from `TrainState.start_stats`
     at the start of each iteration, and the iteration's steps and failures update those statistics."""
-    batched = Batched(AutoReset(env))
     sampler = getattr(env, "start_sampler", None)
     networks = nets.make_networks(env.observation_size, env.action_size, config)
     optimizer = make_optimizer(config, num_iterations)
     mesh = make_mesh(config.num_envs)
+    batched = ShardedEnv(Batched(AutoReset(env)), mesh)
     B, T, M = config.num_envs, config.unroll_length, config.num_minibatches
 
     def init_state(key):
