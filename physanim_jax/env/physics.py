@@ -108,6 +108,9 @@ class Physics(NamedTuple):
     qpos: Callable[[Any], jax.Array]
     qvel: Callable[[Any], jax.Array]
     diverged: Callable[[Any], jax.Array]
+    on_host: bool = False
+    """Steps through a host callback (the C engine): a sharded batch must then be stepped per
+    device (`ppo.ShardedEnv`), or jit gathers it onto one device of one process."""
 
 
 def default_backend() -> str:
@@ -327,6 +330,7 @@ def make_mujoco_physics(model: mujoco.MjModel, substeps: int, nthread: int | Non
         qpos=lambda s: s.qpos,
         qvel=lambda s: s.qvel,
         diverged=lambda s: s.diverged > 0,
+        on_host=True,
     )
 
 

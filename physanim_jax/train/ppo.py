@@ -8,9 +8,10 @@ Data parallel: the environment batch is sharded over every device (a 1-D mesh, a
 parameters, optimiser state and the normaliser are replicated. Under `jit`, XLA inserts the
 cross-device reductions (gradient means, normaliser sums), so one device is the degenerate case
 of the same program, and several processes work the same once `jax.distributed` has made their
-devices one global mesh (`train/distributed.py`). The environments' reset and step run under
-`shard_map`, each device on its own shard: left to `jit`, a host callback (the C engine's
-physics) would gather every environment onto one device of one process.
+devices one global mesh (`train/distributed.py`). With the C engine the environments' reset
+and step run under `shard_map`, each device on its own shard: left to `jit`, its host callback
+would gather every environment onto one device of one process. MJX is left to `jit` (under
+`shard_map` its step deadlocked on two CPU devices of one process).
 """
 
 from __future__ import annotations
@@ -159,7 +160,9 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     networks = nets.make_networks(env.observation_size, env.action_size, config)
     optimizer = make_optimizer(config, num_iterations)
     mesh = make_mesh(config.num_envs)
-    batched = ShardedEnv(Batched(AutoReset(env)), mesh)
+    batched = Batched(AutoReset(env))
+    if getattr(getattr(env, "physics", None), "on_host", False):
+        batched = ShardedEnv(batched, mesh)
     B, T, M = config.num_envs, config.unroll_length, config.num_minibatches
 
     def init_state(key):

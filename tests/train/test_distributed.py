@@ -2,8 +2,9 @@
 training in each, joined by JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID (gloo
 between the CPU processes, one device each). It trains, checkpoints and resumes, and lands on
 the parameters of one process holding both devices, bit for bit: the program is the same, each
-device steps the same environments (`ppo.ShardedEnv`), and XLA's cross-device sums add the same
-shards in the same order whether the devices are in one process or two."""
+device steps the same environments (the C engine's under `ppo.ShardedEnv`), and XLA's
+cross-device sums add the same shards in the same order whether the devices are in one process
+or two."""
 
 from __future__ import annotations
 
@@ -103,7 +104,7 @@ def test_two_processes_train_stop_together_resume_and_match_one_process_with_two
     if physics == "mujoco":
         (whole,) = _run(tmp_path / "one", physics, processes=1)
         assert (whole["processes"], whole["devices"], whole["env_steps"]) == (1, 2, 3 * batch)
-    else:  # MJX on two forced CPU devices of one process deadlocks here (README): two processes, uninterrupted
+    else:  # MJX: two processes uninterrupted (their compiled programs are cached, one process's are not)
         whole = _run(tmp_path / "straight", physics, processes=2)[0]
     for a, b in zip(resumed[0]["params"], whole["params"], strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
