@@ -110,7 +110,7 @@ class Physics(NamedTuple):
     diverged: Callable[[Any], jax.Array]
     on_host: bool = False
     """Steps through a host callback (the C engine): a sharded batch must then be stepped per
-    device (`ppo.ShardedEnv`), or jit gathers it onto one device of one process."""
+    device (`wrappers.Batched` with a mesh), or jit gathers it onto one device of one process."""
 
 
 def default_backend() -> str:

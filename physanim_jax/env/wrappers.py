@@ -6,6 +6,7 @@ The stack is fixed: `AutoReset(env)`, then `Batched` (vmap) on the outside.
 from __future__ import annotations
 
 import jax
+from jax.sharding import Mesh, PartitionSpec
 
 from physanim_jax.batching import where_due
 
@@ -50,12 +51,21 @@ class AutoReset:
 
 class Batched:
     """A batch of environments: `reset(key, num_envs)` and `step(states, actions)` over [B, ...];
-    `step(states, actions, start_weights)` passes the same start weights to every environment."""
+    `step(states, actions, start_weights)` passes the same start weights to every environment.
 
-    def __init__(self, env):
+    mesh: run reset and step per device under `shard_map` over its "data" axis, each device on
+    its own environments (the start weights replicated); per environment the values are the
+    unsharded batch's. What a host-callback physics needs (`Physics.on_host`): left to `jit`,
+    the callback would gather the whole batch onto one device of one process."""
+
+    def __init__(self, env, mesh: Mesh | None = None):
         self.env = env
-        self._step = jax.vmap(env.step)
-        self._reset = jax.vmap(env.reset)
+        reset, step, weighted = jax.vmap(env.reset), jax.vmap(env.step), jax.vmap(env.step, in_axes=(0, 0, None))
+        if mesh is not None:
+            data, same = PartitionSpec("data"), PartitionSpec()
+            shard = lambda f, specs: jax.shard_map(f, mesh=mesh, in_specs=specs, out_specs=data, check_vma=False)
+            reset, step, weighted = shard(reset, (data,)), shard(step, (data, data)), shard(weighted, (data, data, same))
+        self._reset, self._step, self._weighted = reset, step, weighted
 
     def __getattr__(self, name):
         return getattr(self.env, name)
@@ -66,4 +76,4 @@ class Batched:
     def step(self, states, actions: jax.Array, start_weights=None):
         if start_weights is None:
             return self._step(states, actions)
-        return jax.vmap(self.env.step, in_axes=(0, 0, None))(states, actions, start_weights)
+        return self._weighted(states, actions, start_weights)

@@ -1,7 +1,7 @@
 """One run over several processes (`experiment.distributed=true`): `jax.distributed` joins them
 into one global mesh, each process owning its local devices and their share of the
 environments, so N machines step N times the environments (the C engine's physics included:
-`ppo.ShardedEnv` runs each shard's callback in the process that holds it).
+`wrappers.Batched` with a mesh runs each shard's callback in the process that holds it).
 
 Started the same way under any launcher: the same `physanim train ...` in every process, with
 either JAX_COORDINATOR_ADDRESS (host:port of process 0), JAX_NUM_PROCESSES and JAX_PROCESS_ID in

@@ -151,9 +151,9 @@ def start_states(library: ClipLibrary, starts: int) -> PlaybackState:
 def tracking_errors(env, state) -> dict:
     """Per-frame errors of one env state (unbatched), world frame: mean body-origin distance (m),
     mean absolute hinge-angle difference (rad), horizontal root distance (m), absolute heading
-    difference (rad); for a controller
-    with inputs also the horizontal COM velocities [2] of both characters and the controller's
-    desired velocity [2] (m/s, world), which `summarise` compares."""
+    difference (rad); for a controller with inputs also the horizontal COM velocities [2] of
+    both characters and the controller's desired velocity [2] (m/s, world), which `summarise`
+    compares."""
     sim = features(env.tables, env.physics.kinematics(state.physics))
     q_ref, v_ref = env.controller.pose(state.reference)
     ref = env.reference_features(state.reference, (q_ref, v_ref))

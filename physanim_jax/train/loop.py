@@ -205,14 +205,15 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
                 progress_item = {"train_seconds": trained, "env_steps": steps}
                 if checkpoint:
                     check_state(state, it + 1, ckpt)  # restoring refuses a non-finite state: never saved
+                policy = _policy_on_host(state) if checkpoint and lead else None  # what process 0 evaluates and renders
                 if checkpoint and evaluate is not None:
-                    progress_item["evaluation"] = evaluate(_policy_on_host(state))
+                    progress_item["evaluation"] = evaluate(policy)
                     metrics |= flat_metrics(progress_item["evaluation"])
                 if (it + 1) % exp.log_every == 0 or done:
                     log.log(steps, metrics)
                 if checkpoint and render is not None:
                     try:
-                        log.image(steps, "eval/render", render(_policy_on_host(state)))
+                        log.image(steps, "eval/render", render(policy))
                     except RuntimeError as e:  # no offscreen OpenGL here: said once, then no more renders
                         engine.note(f"checkpoint renders are off: {e}")
                         render = None
@@ -226,9 +227,8 @@ def _train(config: TrainConfig, run_dir: Path, on_iteration, make_render) -> Tra
             if stop:
                 raise Preempted(stop, int(state.iteration) * batch, ckpt.directory)
             if evaluate is not None and "eval/survival" in metrics:
-                # The zero-action baseline beside the last evaluation, on the same starts: zeroed
+                # The zero-action baseline beside the last evaluation (of `policy`, this state), on the same starts: zeroed
                 # weights give the deterministic policy's zero action, so nothing is compiled again.
-                policy = _policy_on_host(state)
                 zero = policy.replace(params=jax.tree.map(np.zeros_like, policy.params))
                 metrics |= {k.replace("eval/", "zero_action/", 1): v for k, v in flat_metrics(evaluate(zero)).items()}
     finally:

@@ -129,27 +129,6 @@ def state_shardings(state: TrainState, mesh: Mesh) -> TrainState:
     )
 
 
-class ShardedEnv:
-    """A `Batched` env whose reset and step run per device under `shard_map` over the mesh's
-    "data" axis (each device resets and steps its own environments; the start weights are
-    replicated). Per environment the values are those of the unsharded batch."""
-
-    def __init__(self, batched: Batched, mesh: Mesh):
-        data, same = PartitionSpec("data"), PartitionSpec()
-        shard = lambda f, specs: jax.shard_map(f, mesh=mesh, in_specs=specs, out_specs=data, check_vma=False)
-        self._reset = shard(jax.vmap(batched.env.reset), (data,))
-        self._step = shard(batched.step, (data, data))
-        self._step_weighted = shard(batched.step, (data, data, same))
-
-    def reset(self, key: jax.Array, num_envs: int):
-        return self._reset(jax.random.split(key, num_envs))
-
-    def step(self, states, actions: jax.Array, start_weights=None):
-        if start_weights is None:
-            return self._step(states, actions)
-        return self._step_weighted(states, actions, start_weights)
-
-
 def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     """PPO on `env` (an unbatched `base.Env`, such as `DReConEnv`), batched and auto-reset here. `num_iterations` sets the schedule's length.
 
@@ -160,9 +139,8 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     networks = nets.make_networks(env.observation_size, env.action_size, config)
     optimizer = make_optimizer(config, num_iterations)
     mesh = make_mesh(config.num_envs)
-    batched = Batched(AutoReset(env))
-    if getattr(getattr(env, "physics", None), "on_host", False):
-        batched = ShardedEnv(batched, mesh)
+    on_host = getattr(getattr(env, "physics", None), "on_host", False)
+    batched = Batched(AutoReset(env), mesh if on_host else None)
     B, T, M = config.num_envs, config.unroll_length, config.num_minibatches
 
     def init_state(key):

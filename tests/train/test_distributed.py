@@ -2,7 +2,7 @@
 training in each, joined by JAX_COORDINATOR_ADDRESS / JAX_NUM_PROCESSES / JAX_PROCESS_ID (gloo
 between the CPU processes, one device each). It trains, checkpoints and resumes, and lands on
 the parameters of one process holding both devices, bit for bit: the program is the same, each
-device steps the same environments (the C engine's under `ppo.ShardedEnv`), and XLA's
+device steps the same environments (the C engine's under `wrappers.Batched` with a mesh), and XLA's
 cross-device sums add the same shards in the same order whether the devices are in one process
 or two."""
 
