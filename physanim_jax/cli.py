@@ -148,7 +148,7 @@ def _render(args: argparse.Namespace) -> int:
     check_video(args.out)
     refuse_existing([args.out], args.force)
     result = _played(args)
-    frames = render_frames(result, args.width, args.height, overlay=args.overlay, progress=True)
+    frames = render_frames(result, args.width, args.height, overlay=args.overlay, progress=True, mesh=args.mesh, ragdolls=args.ragdolls)
     print(f"Wrote {write_video(frames, result.simulated.fps, args.out)}")
     return 0
 
@@ -161,7 +161,7 @@ def _view(args: argparse.Namespace) -> int:
     refuse_existing([args.out], args.force)
     result = _played(args)
     title = f"{result.rig.name}: {result.simulated.name.removesuffix('_simulated')}"
-    print(f"Wrote {write_view(result, args.out, title)}")
+    print(f"Wrote {write_view(result, args.out, title, mesh=args.mesh)}")
     return 0
 
 
@@ -258,6 +258,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: unrecognized arguments: {' '.join(extra)}{hint or f' (see {self.prog} --help)'}\n")
 
 
+def _mesh_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--no-mesh", dest="mesh", action="store_false", help="draw the ragdolls' capsules, not the character's own skinned mesh (glTF, USD)"
+    )
+
+
 def _force_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="replace output files that already exist (without it they are refused)")
 
@@ -351,11 +357,14 @@ def make_parser() -> argparse.ArgumentParser:
     pa.set_defaults(func=_play)
     rn = sub.add_parser(
         "render",
-        help="a GIF or MP4 of the reference and simulated ragdolls, labelled (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)",
+        help="a GIF or MP4 of the reference and the simulation, labelled: the character's own skinned mesh where its file has one, "
+        "else the ragdolls (needs offscreen OpenGL: MUJOCO_GL=egl or osmesa)",
     )
     _playback_args(rn)
     rn.add_argument("--out", required=True, metavar="VIDEO", help="result.gif or result.mp4 (by the suffix)")
-    rn.add_argument("--overlay", action="store_true", help="both ragdolls in one panel, in two colours (default: side by side)")
+    rn.add_argument("--overlay", action="store_true", help="both in one panel, the reference as translucent blue capsules (default: side by side)")
+    _mesh_arg(rn)
+    rn.add_argument("--ragdolls", action="store_true", help="draw the ragdolls' capsules through the mesh too (translucent)")
     rn.add_argument("--width", type=int, default=320, help="width of each panel in pixels")
     rn.add_argument("--height", type=int, default=320, help="height in pixels")
     _force_arg(rn)
@@ -363,6 +372,7 @@ def make_parser() -> argparse.ArgumentParser:
     vw = sub.add_parser("view", help="one self-contained HTML file that plays the reference and the simulation in a browser, with a timeline")
     _playback_args(vw)
     vw.add_argument("--out", default="result.html", metavar="HTML", help="default result.html")
+    _mesh_arg(vw)
     _force_arg(vw)
     vw.set_defaults(func=_view)
     ev = sub.add_parser(

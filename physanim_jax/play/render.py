@@ -1,6 +1,8 @@
-"""`physanim render`: a GIF or MP4 of the reference and the simulated ragdoll, side by side and
-labelled or overlaid in two colours, on a lit checker floor, each camera following its root, the
-tracking error and a fall marked on every frame; drawn with MuJoCo's offscreen renderer.
+"""`physanim render`: a GIF or MP4 of the reference and the simulation, side by side and
+labelled or overlaid, on a lit checker floor, each camera following its root, the tracking error
+and a fall marked on every frame; drawn with MuJoCo's offscreen renderer. A character whose file
+has a skinned mesh (glTF, USD) is drawn as that mesh (a MuJoCo skin), others as the ragdoll's
+capsules (reference blue, simulation orange).
 
 It needs an OpenGL backend for offscreen rendering, chosen by MuJoCo's `MUJOCO_GL`: "egl" (a GPU
 driver's or Mesa's libEGL; `import physanim_jax` makes it the default on Linux without a
@@ -22,6 +24,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from physanim_jax.play.rollout import PlayResult
+    from physanim_jax.rig.mesh import SkinnedMesh
 
 
 def _renderer(model, width: int, height: int):
@@ -45,12 +48,26 @@ SIMULATED_RGBA = (0.95, 0.55, 0.20, 1.0)
 """The two ragdolls' colours (blue: what the policy tracks; orange: the simulation)."""
 
 
-def render_model(ragdoll):
+RAGDOLL_GROUP, MESH_GROUP = 1, 2
+"""Geom group of the ragdoll's bodies and skin group of the character's mesh in `render_model`
+(the floor stays in group 0): a panel shows either or both through `MjvOption`."""
+
+
+def render_model(ragdoll, meshes: Sequence[SkinnedMesh] = ()):
     """The ragdoll's MjModel for pictures only: a lit checker floor and a light sky, the
-    physics untouched (the trained model is never changed)."""
+    physics untouched (the trained model is never changed). With `meshes` (the character's own,
+    `rig.loaders.load_skinned_meshes`), each becomes a MuJoCo skin on mocap bodies named
+    `mesh_bone_<joint>`, one per rig joint that moves it; `pose_mesh` places them."""
     import mujoco
 
     spec = mujoco.MjSpec.from_string(ragdoll.xml)
+    for geom in spec.geoms:
+        if geom.type != mujoco.mjtGeom.mjGEOM_PLANE:
+            geom.group = RAGDOLL_GROUP
+    for joint in sorted({int(j) for m in meshes for j in m.bones}):
+        spec.worldbody.add_body(name=f"mesh_bone_{joint}", mocap=True)
+    for k, m in enumerate(meshes):
+        _add_skin(spec, m, f"mesh_{k}")
     spec.add_texture(name="render_checker", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
                      rgb1=[0.82, 0.82, 0.80], rgb2=[0.62, 0.64, 0.66], width=256, height=256)  # fmt: skip
     spec.add_texture(name="render_sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
@@ -66,6 +83,45 @@ def render_model(ragdoll):
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.45, 0.45, 0.45]
     return spec.compile()
+
+
+def _add_skin(spec, mesh: SkinnedMesh, name: str) -> None:
+    import mujoco
+
+    skin = spec.add_skin(name=name, group=MESH_GROUP, rgba=mesh.rgba.tolist())
+    if mesh.texture is not None:
+        height, width, _ = mesh.texture.shape
+        texture = spec.add_texture(name=f"{name}_texture", type=mujoco.mjtTexture.mjTEXTURE_2D, width=width, height=height, nchannel=3)
+        texture.data = np.ascontiguousarray(mesh.texture).tobytes()
+        material = spec.add_material(name=f"{name}_material", rgba=mesh.rgba.tolist(), specular=0.2)
+        material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = texture.name
+        skin.material = material.name
+        skin.texcoord = mesh.texcoords.astype(np.float32).ravel().tolist()
+    skin.vert = mesh.vertices.astype(np.float32).ravel().tolist()
+    skin.face = mesh.faces.ravel().tolist()
+    skin.bodyname = [f"mesh_bone_{int(j)}" for j in mesh.bones]
+    skin.bindpos = mesh.bind_positions.ravel().tolist()
+    skin.bindquat = mesh.bind_rotations.ravel().tolist()
+    skin.vertid = [v.tolist() for v in mesh.bone_vertices]
+    skin.vertweight = [w.tolist() for w in mesh.bone_weights]
+
+
+def mesh_bones(model) -> tuple[np.ndarray, np.ndarray]:
+    """(rig joints, their mocap indices) of `render_model`'s mesh bones."""
+    joints, mocap = [], []
+    for b in range(model.nbody):
+        name = model.body(b).name
+        if name.startswith("mesh_bone_"):
+            joints.append(int(name.removeprefix("mesh_bone_")))
+            mocap.append(model.body_mocapid[b])
+    return np.array(joints, np.int64), np.array(mocap, np.int64)
+
+
+def pose_mesh(data, bones: tuple[np.ndarray, np.ndarray], positions: np.ndarray, rotations: np.ndarray) -> None:
+    """Place the mesh bones at one frame of a track's world joint poses (`motion_fk`: [J, 3], [J, 4])."""
+    joints, mocap = bones
+    data.mocap_pos[mocap] = positions[joints]
+    data.mocap_quat[mocap] = rotations[joints]
 
 
 def _font(size: int):
@@ -90,18 +146,34 @@ def _rgb(rgba) -> tuple[int, int, int]:
 
 
 def render_frames(
-    result: PlayResult, width: int = 320, height: int = 320, overlay: bool = False, frames: Sequence[int] | None = None, progress: bool = False
+    result: PlayResult,
+    width: int = 320,
+    height: int = 320,
+    overlay: bool = False,
+    frames: Sequence[int] | None = None,
+    progress: bool = False,
+    mesh: bool = True,
+    ragdolls: bool = False,
 ) -> np.ndarray:
-    """[T, height, W, 3] uint8 frames of a play result: the reference ragdoll (blue) and the
-    simulated one (orange), side by side (W = 2 width, each panel labelled, its camera following
-    its own root) or overlaid in one panel (W = width, the camera following the simulated root);
-    each frame shows the tracking error, and "fell" from the frame the episode would have ended.
-    `frames`: only these frame indices (default: all). `progress`: a bar on stderr when it is a
-    terminal (software GL draws about a frame a second)."""
+    """[T, height, W, 3] uint8 frames of a play result: the reference (blue label) and the
+    simulation (orange), side by side (W = 2 width, each panel labelled, its camera following
+    its own root) or overlaid in one panel (W = width, the camera following the simulated root,
+    the reference as translucent blue capsules); each frame shows the tracking error, and "fell"
+    from the frame the episode would have ended.
+
+    `mesh`: where the character's file has a skinned mesh (`rig.loaders.load_skinned_meshes`), each
+    panel draws it, moved by the track `play` writes on the original rig; the ragdoll's capsules
+    (blue, orange) then only with `ragdolls`, translucent over it. Elsewhere, or with `mesh`
+    False, the capsules. `frames`: only these frame indices (default: all). `progress`: a bar on
+    stderr when it is a terminal (software GL draws about a frame a second)."""
     import mujoco
     from PIL import Image
 
-    model = render_model(result.ragdoll)
+    from physanim_jax.rig.loaders import load_skinned_meshes
+    from physanim_jax.rig.skeleton import motion_fk
+
+    meshes = load_skinned_meshes(result.rig) if mesh else []
+    model = render_model(result.ragdoll, meshes)
     model.vis.global_.offwidth, model.vis.global_.offheight = max(width, 640), max(height, 480)
     renderer = _renderer(model, width, height)
     body_geoms = model.geom_bodyid > 0
@@ -110,6 +182,13 @@ def render_frames(
     camera = mujoco.MjvCamera()
     camera.type = mujoco.mjtCamera.mjCAMERA_FREE
     camera.distance, camera.azimuth, camera.elevation = 3.0, 90.0, -15.0
+    option, capsules = mujoco.MjvOption(), mujoco.MjvOption()
+    option.geomgroup[RAGDOLL_GROUP] = not meshes or ragdolls
+    option.skingroup[MESH_GROUP] = bool(meshes)
+    capsules.geomgroup[RAGDOLL_GROUP] = True
+    alpha = 0.35 if meshes else 1.0
+    bones = mesh_bones(model)
+    poses = {"reference": motion_fk(result.rig, result.reference), "simulated": motion_fk(result.rig, result.simulated)} if meshes else {}
     panels = 1 if overlay else 2
     font = _font(max(9, height // 18))
     indices = range(len(result.simulated_qpos)) if frames is None else list(frames)
@@ -118,31 +197,33 @@ def render_frames(
     def colour(rgba, alpha=1.0):
         model.geom_rgba[body_geoms] = (*rgba[:3], alpha)
 
-    def draw(qpos, rgba, root):
+    def draw(t, track, rgba):
+        qpos = result.simulated_qpos[t] if track == "simulated" else result.reference_qpos[t]
         data.qpos[:] = qpos
+        if meshes:
+            pose_mesh(data, bones, poses[track][0][t], poses[track][1][t])
         mujoco.mj_forward(model, data)
-        camera.lookat[:] = [root[0], root[1], 0.9]
-        colour(rgba)
-        renderer.update_scene(data, camera)
+        camera.lookat[:] = [qpos[0], qpos[1], 0.9]
+        colour(rgba, alpha)
+        renderer.update_scene(data, camera, option)
 
     try:
         from tqdm import tqdm
 
         bar = tqdm(indices, desc="rendering", unit="frame", file=sys.stderr, disable=None if progress else True, leave=False)
         for i, t in enumerate(bar):
-            ref, sim = result.reference_qpos[t], result.simulated_qpos[t]
             if overlay:
-                draw(sim, SIMULATED_RGBA, sim)
-                other.qpos[:] = ref
+                draw(t, "simulated", SIMULATED_RGBA)
+                other.qpos[:] = result.reference_qpos[t]
                 mujoco.mj_forward(model, other)
                 colour(REFERENCE_RGBA, 0.4)
-                mujoco.mjv_addGeoms(model, other, mujoco.MjvOption(), mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, renderer.scene)
+                mujoco.mjv_addGeoms(model, other, capsules, mujoco.MjvPerturb(), mujoco.mjtCatBit.mjCAT_DYNAMIC, renderer.scene)
                 shots = [(renderer.render(), None)]
             else:
                 shots = []
-                for qpos, rgba, name in ((ref, REFERENCE_RGBA, "reference"), (sim, SIMULATED_RGBA, "simulated")):
-                    draw(qpos, rgba, qpos)
-                    shots.append((renderer.render(), (name, rgba)))
+                for track, rgba in (("reference", REFERENCE_RGBA), ("simulated", SIMULATED_RGBA)):
+                    draw(t, track, rgba)
+                    shots.append((renderer.render(), (track, rgba)))
             image = Image.fromarray(np.concatenate([shot for shot, _ in shots], axis=1))
             margin = max(3, height // 40)
             for side, (_, label) in enumerate(shots):
@@ -249,6 +330,7 @@ def make_checkpoint_render(env, networks, exp):
     def render(state) -> np.ndarray:
         sim, ref, failed = jax.device_get(episode(state.params, state.normalizer, start, jax.random.key(exp.seed), None))
         result = play_result(env.ragdoll, sim, ref, failed, 1.0 / dt, env.clip_names[0])
-        return np.concatenate(list(render_frames(result, 160, 120, frames=pick)), axis=0)
+        # Capsules: a strip per checkpoint, with no file read while training.
+        return np.concatenate(list(render_frames(result, 160, 120, frames=pick, mesh=False)), axis=0)
 
     return render

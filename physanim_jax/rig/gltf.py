@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 import json
 import math
 import os
@@ -41,6 +42,7 @@ import numpy as np
 from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_open
 from physanim_jax.rig import formats
+from physanim_jax.rig.mesh import SkinnedMesh, bind_poses, decode_texture, skin_weights, triangles
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
@@ -798,6 +800,131 @@ def _read_motion(
         return Motion(name=name, fps=fps, translations=tr, rotations=rot, source=path)
     except RigImportError as e:
         raise RigImportError(path, e.problem, where=f"{where}, {e.where}" if e.where else where) from None
+
+
+# --- the skinned mesh ------------------------------------------------------------------------
+
+
+def read_skinned_meshes(rig: Rig) -> list[SkinnedMesh]:
+    """The meshes skinned by the skin `rig` was read from (`loaders.load_skinned_meshes`): one
+    `SkinnedMesh` per triangle primitive of every node that uses that skin, with its material's
+    base colour and texture; [] for a skinless file. Points, lines and morph targets are not drawn."""
+    path = rig.source
+    with naming(path):
+        f = _read_file(path, images=True)
+        skin_index = rig.source_info.get("skin")
+        if skin_index is None:
+            return []
+        where = f"skin {skin_index}"
+        skin = _object(f.get("skins")[_index(skin_index, len(f.get("skins")), "skin", path)], "skin", path, where)
+        listed = skin.get("joints") if isinstance(skin.get("joints"), list) else []
+        joints = [_index(j, len(f.get("nodes")), "joint node", path, where) for j in listed]
+        if skin.get("inverseBindMatrices") is None:  # identity, as the spec says
+            inverse_bind = np.broadcast_to(np.eye(4), (len(joints), 4, 4))
+        else:
+            inverse_bind = _accessor(f, skin["inverseBindMatrices"], path, where).reshape(-1, 4, 4).transpose(0, 2, 1)
+            if len(inverse_bind) < len(joints):
+                raise RigImportError(path, f"{len(inverse_bind)} inverseBindMatrices for {len(joints)} joints", where=where)
+        check_values(path, inverse_bind, "inverse bind matrix entry", where)
+        inverse_bind = inverse_bind[: len(joints)]
+        if not np.all(np.abs(np.linalg.det(inverse_bind)) > 1e-12):
+            raise RigImportError(path, "an inverse bind matrix is singular", where=where)
+        bind_world = np.linalg.inv(inverse_bind)
+        parent = _node_parents(f, path)
+        rig_joint = {n: j for j, n in enumerate(rig.source_info["joint_nodes"])}
+        bone_of = np.array([rig_joint.get(n, rig_joint.get(_nearest_joint(n, parent, rig_joint), 0)) for n in joints], np.int64)
+        positions, rotations = bind_poses(bind_world, quat.Y_UP_TO_Z_UP, rig.source_info["scale"])
+        # A rig joint's bind pose is its own skin joint's (a folded joint moves with it rigidly).
+        own = {int(bone_of[k]): k for k in range(len(joints)) if joints[k] in rig_joint}
+        textures: dict[int, np.ndarray | None] = {}
+        out = []
+        for n, node in enumerate(f.get("nodes")):
+            if node.get("skin") != skin_index or node.get("mesh") is None:
+                continue
+            m = _index(node["mesh"], len(f.get("meshes")), "mesh", path, f"node {n}")
+            mesh = _object(f.get("meshes")[m], "mesh", path, f"mesh {m}")
+            primitives = mesh.get("primitives")
+            for p, prim in enumerate(primitives if isinstance(primitives, list) else []):
+                where = f"mesh {m} primitive {p}"
+                prim = _object(prim, "primitive", path, where)
+                if prim.get("mode", 4) != 4 or not isinstance(prim.get("attributes"), dict):
+                    continue
+                part = _primitive(f, prim, bone_of, own, positions, rotations, textures, rig, where)
+                out.append(dataclasses.replace(part, name=f"{_name(mesh, f'mesh_{m}')}_{p}"))
+        return out
+
+
+def _primitive(f, prim, bone_of, own, positions, rotations, textures, rig, where) -> SkinnedMesh:
+    path, attributes = rig.source, prim["attributes"]
+    if "POSITION" not in attributes:
+        raise RigImportError(path, "a primitive has no POSITION", where=where)
+    scale = rig.source_info["scale"]
+    vertices = check_values(path, _accessor(f, attributes["POSITION"], path, where)[:, :3], "vertex coordinate", where)
+    vertices = scale * quat.rotate(quat.Y_UP_TO_Z_UP, vertices)
+    count = len(vertices)
+    sets = [k for k in range(8) if f"JOINTS_{k}" in attributes and f"WEIGHTS_{k}" in attributes]
+    if not sets:
+        raise RigImportError(path, "a primitive of a skinned mesh has no JOINTS_0/WEIGHTS_0", where=where)
+    influences = [(_accessor(f, attributes[f"JOINTS_{k}"], path, where), _accessor(f, attributes[f"WEIGHTS_{k}"], path, where)) for k in sets]
+    if any(len(j) != count or len(w) != count for j, w in influences):
+        raise RigImportError(path, f"JOINTS/WEIGHTS do not have the {count} elements POSITION has", where=where)
+    bone_vertices, bone_weights, bones = skin_weights(
+        path, np.concatenate([j for j, _ in influences], axis=1), np.concatenate([w for _, w in influences], axis=1), bone_of, where
+    )
+    own_joint = np.array([own[int(b)] for b in bones], np.int64)
+    if prim.get("indices") is None:
+        faces = np.arange(count - count % 3)
+    else:
+        faces = _accessor(f, prim["indices"], path, where)[:, 0]
+    material = _material(f, prim.get("material"), path, where)
+    base = material.get("pbrMetallicRoughness") if isinstance(material.get("pbrMetallicRoughness"), dict) else {}
+    rgba = np.clip(_numbers(base.get("baseColorFactor", [1.0, 1.0, 1.0, 1.0]), 4, "baseColorFactor", path, where), 0.0, 1.0)
+    texcoords, texture = None, None
+    ref = base.get("baseColorTexture")
+    if isinstance(ref, dict) and f"TEXCOORD_{ref.get('texCoord', 0)}" in attributes:
+        texture = _texture(f, ref.get("index"), textures, path, where)
+        if texture is not None:
+            texcoords = _accessor(f, attributes[f"TEXCOORD_{ref.get('texCoord', 0)}"], path, where)[:, :2]
+            if len(texcoords) != count:
+                raise RigImportError(path, f"TEXCOORD does not have the {count} elements POSITION has", where=where)
+    return SkinnedMesh(
+        name="", vertices=vertices, faces=triangles(path, faces, count, where), texcoords=texcoords, texture=texture, rgba=rgba,
+        bones=bones, bind_positions=positions[own_joint], bind_rotations=rotations[own_joint],
+        bone_vertices=tuple(bone_vertices), bone_weights=tuple(bone_weights),
+    )  # fmt: skip
+
+
+def _material(f: _File, index: Any, path: str, where: str) -> dict:
+    if index is None:
+        return {}
+    i = _index(index, len(f.get("materials")), "material", path, where)
+    return _object(f.get("materials")[i], "material", path, f"material {i}")
+
+
+def _texture(f: _File, index: Any, cache: dict, path: str, where: str) -> np.ndarray | None:
+    """The decoded image of texture `index` (cached per image), None where its image is not in
+    the file (a URL, an extension's format without a `source`)."""
+    t = _index(index, len(f.get("textures")), "texture", path, where)
+    source = _object(f.get("textures")[t], "texture", path, f"texture {t}").get("source")
+    if source is None:
+        return None
+    i = _index(source, len(f.get("images")), "image", path, f"texture {t}")
+    if i not in cache:
+        image, where = f.get("images")[i], f"{where}, image {i}"
+        if image.get("bufferView") is not None:
+            v = _index(image["bufferView"], len(f.get("bufferViews")), "bufferView", path, where)
+            view = f.get("bufferViews")[v]
+            start, length = view.get("byteOffset", 0), view.get("byteLength")
+            b = _index(view.get("buffer"), len(f.buffers), "buffer", path, where)
+            if not (_whole(start) and _whole(length)) or start + length > len(f.buffers[b]):
+                raise RigImportError(path, f"bufferView {v} is outside buffer {b}", where=where)
+            data = f.buffers[b][start : start + length]
+        elif isinstance(image.get("uri"), str) and image["uri"].startswith("data:"):
+            data = _decode_data_uri(image["uri"], path, i)
+        else:
+            data = f.images.get(i)
+        cache[i] = None if data is None else decode_texture(path, data, where)
+    return cache[i]
 
 
 # --- writer ------------------------------------------------------------------------------

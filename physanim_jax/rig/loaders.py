@@ -5,10 +5,12 @@ from __future__ import annotations
 import importlib
 import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
-from physanim_jax.rig.formats import MULTI_CLIP_READERS, READ_SUFFIXES
+from physanim_jax.rig.formats import MESH_READERS, MULTI_CLIP_READERS, READ_SUFFIXES
+from physanim_jax.rig.mesh import SkinnedMesh
 from physanim_jax.rig.skeleton import Motion, Rig, RigImportError, name_list
 
 
@@ -97,3 +99,15 @@ def check_same_rig(rig: Rig, other: Rig, path: str | os.PathLike) -> None:
         missing = sorted(set(rig.joint_names) ^ set(other.joint_names))
         detail = f"joints differ: {name_list(missing, shown=6)}" if missing else "joint order or hierarchy differs"
         raise RigImportError(path, f"motion is for another rig than {rig.source} ({detail})")
+
+
+def load_skinned_meshes(rig: Rig) -> list[SkinnedMesh]:
+    """The skinned meshes of the file `rig` was imported from (`formats.MESH_READERS`); [] for
+    a format or a file without one (BVH, DeepMimic, FBX, a skeleton-only glTF or USD). The
+    file is read again, so one that has moved since training is a FileNotFoundError."""
+    if rig.source_format not in MESH_READERS:
+        return []
+    if not Path(rig.source).is_file():
+        raise FileNotFoundError(f"{rig.source}: the character's file is gone; its mesh is read from it")
+    module, reader = MESH_READERS[rig.source_format]
+    return getattr(importlib.import_module(module), reader)(rig)

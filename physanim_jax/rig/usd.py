@@ -25,12 +25,13 @@ import re
 from collections.abc import Mapping
 
 import numpy as np
-from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from physanim_jax.errors import one_line
 from physanim_jax.geometry import quat
 from physanim_jax.io import atomic_path
 from physanim_jax.rig import formats
+from physanim_jax.rig.mesh import SkinnedMesh, bind_poses, decode_texture, skin_weights, triangles
 from physanim_jax.rig.skeleton import (
     LIMITS,
     Motion,
@@ -399,6 +400,155 @@ def _read_motion(anim, skel, tokens, parents, rest_local, tcps, path) -> tuple[M
 # --- writer ------------------------------------------------------------------------------
 
 WRITE_SUFFIXES = formats.WRITE_SUFFIXES["usd"]
+
+
+def read_skinned_meshes(rig: Rig) -> list[SkinnedMesh]:
+    """The meshes bound to the Skeleton `rig` was read from (`loaders.load_skinned_meshes`), one
+    `SkinnedMesh` per UsdGeom Mesh: polygons fanned into triangles, UsdSkel's joint influences
+    (a rigid binding spread to every point), `primvars:st` and the UsdUVTexture feeding a
+    UsdPreviewSurface's diffuseColor (a texture file inside the stage's folder or package), else
+    displayColor. Points are read at the stage's earliest time, at the bind pose (`geomBindTransform`)."""
+    path = rig.source
+    with naming(path):
+        stage = _open_stage(path)
+        skel = UsdSkel.Skeleton(stage.GetPrimAtPath(rig.source_info["skeleton_path"]))
+        if not skel:
+            raise RigImportError(path, "the Skeleton the rig was read from is gone", where=rig.source_info["skeleton_path"])
+        tokens = [str(t) for t in skel.GetJointsAttr().Get() or []]
+        where = str(skel.GetPath())
+        bind = _matrices(skel.GetBindTransformsAttr().Get(), len(tokens))
+        if bind is None:  # bound at the rest pose
+            rest = _rest_local_matrices(skel, path, where)
+            parents = UsdSkel.Topology(tokens).GetParentIndices()
+            bind = np.empty_like(rest)
+            for j in _topological_order(tokens, path, where)[0]:  # row vectors: local @ parent's
+                bind[j] = rest[j] if parents[j] < 0 else rest[j] @ bind[parents[j]]
+        skel_world = _skeleton_world(skel, Usd.TimeCode.EarliestTime())
+        check_values(path, bind, "bindTransforms entry", where)
+        basis = quat.Y_UP_TO_Z_UP if rig.source_info["up_axis"] == "Y" else quat.IDENTITY
+        scale = rig.source_info["scale"]
+        rig_joint = {t: j for j, t in enumerate(rig.source_info["joint_tokens"])}
+        world = np.swapaxes(bind @ skel_world, -1, -2)  # column-vector, as bind_poses takes them
+        positions, rotations = bind_poses(world, basis, scale)
+        skel_index = {t: k for k, t in enumerate(tokens)}
+        root = UsdSkel.Root.Find(skel.GetPrim())
+        if not root:
+            return []
+        cache = UsdSkel.Cache()
+        cache.Populate(root, Usd.TraverseInstanceProxies())
+        out = []
+        for binding in cache.ComputeSkelBindings(root, Usd.TraverseInstanceProxies()):
+            if binding.GetSkeleton().GetPath() != skel.GetPath():
+                continue
+            for query in binding.GetSkinningTargets():
+                prim = query.GetPrim()
+                if prim.IsA(UsdGeom.Mesh):
+                    out.append(_skinned_mesh(prim, query, tokens, skel_index, rig_joint, skel_world, basis, scale, positions, rotations, path))
+        _check_used_layers(stage, path)
+        return out
+
+
+def _skinned_mesh(prim, query, tokens, skel_index, rig_joint, skel_world, basis, scale, positions, rotations, path) -> SkinnedMesh:
+    where = str(prim.GetPath())
+    mesh = UsdGeom.Mesh(prim)
+    time = Usd.TimeCode.EarliestTime()
+    points = np.asarray(mesh.GetPointsAttr().Get(time) or [], np.float64).reshape(-1, 3)
+    if not len(points):
+        raise RigImportError(path, "a skinned mesh has no points", where=where)
+    check_values(path, points, "point coordinate", where)
+    geom_bind = np.asarray(query.GetGeomBindTransform(time), np.float64)
+    homogeneous = np.concatenate([points, np.ones((len(points), 1))], axis=1) @ geom_bind @ skel_world  # row vectors
+    vertices = scale * quat.rotate(basis, homogeneous[:, :3])
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
+    corners = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], np.int64)
+    if counts.sum() != len(corners) or np.any(counts < 0):
+        raise RigImportError(path, f"faceVertexCounts add up to {int(counts.sum())}, faceVertexIndices has {len(corners)}", where=where)
+    fans = _fans(counts)  # [F, 3] positions in `corners`
+    if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:
+        fans = fans[:, ::-1]
+    # Joint influences per point, in the Skeleton's order, then the rig's.
+    indices, weights = query.ComputeJointInfluences(time) or (None, None)
+    if indices is None:
+        raise RigImportError(path, "its joint influences do not read (jointIndices and jointWeights disagree?)", where=where)
+    k = query.GetNumInfluencesPerComponent()
+    indices, weights = np.asarray(indices, np.int64).reshape(-1, k), np.asarray(weights, np.float64).reshape(-1, k)
+    if query.IsRigidlyDeformed():
+        indices, weights = np.repeat(indices[:1], len(points), axis=0), np.repeat(weights[:1], len(points), axis=0)
+    if len(indices) != len(points):
+        raise RigImportError(path, f"{len(indices)} joint influences for {len(points)} points", where=where)
+    order = query.GetJointOrder()
+    local = [str(t) for t in order] if order else tokens
+    to_rig = np.array([rig_joint.get(t, 0) for t in local], np.int64)  # a joint the Skeleton lacks: the root
+    # Texture coordinates: per point, or per face corner (the points are split per corner then).
+    st, per_corner = _texcoords(prim, len(points), len(corners), path, where)
+    texture = _diffuse_texture(prim, path, where)
+    if per_corner and texture is not None:
+        keep = corners
+        faces = fans
+    else:
+        keep = np.arange(len(points))
+        faces = corners[fans] if len(fans) else np.zeros((0, 3), np.int64)
+    bone_vertices, bone_weights, bones = skin_weights(path, indices[keep], weights[keep], to_rig, where)
+    rig_tokens = list(rig_joint)
+    own = np.array([skel_index[rig_tokens[b]] for b in bones], np.int64)  # each bone's bind pose
+    rgba = np.ones(4)
+    colour = UsdGeom.PrimvarsAPI(prim).GetPrimvar("displayColor")
+    shown = np.asarray((colour.ComputeFlattened(time) if colour else None) or [], np.float64).reshape(-1, 3)
+    if len(shown):
+        rgba[:3] = np.clip(shown.mean(axis=0), 0.0, 1.0)
+    return SkinnedMesh(
+        name=prim.GetName(), vertices=vertices[keep], faces=triangles(path, faces, len(keep), where),
+        texcoords=None if texture is None or st is None else st, texture=None if st is None else texture, rgba=rgba,
+        bones=bones, bind_positions=positions[own], bind_rotations=rotations[own],
+        bone_vertices=tuple(bone_vertices), bone_weights=tuple(bone_weights),
+    )  # fmt: skip
+
+
+def _fans(counts: np.ndarray) -> np.ndarray:
+    """[F, 3] corner positions of every polygon fanned into triangles (first corner shared)."""
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tris = [(s, s + i, s + i + 1) for s, c in zip(starts.tolist(), counts.tolist()) for i in range(1, c - 1)]
+    return np.array(tris, np.int64).reshape(-1, 3)
+
+
+def _texcoords(prim, num_points: int, num_corners: int, path: str, where: str) -> tuple[np.ndarray | None, bool]:
+    """(primvars:st flattened, with v flipped to an image-top origin; whether it is per face
+    corner), (None, False) without one or with an interpolation that is neither."""
+    st = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
+    if not st:
+        return None, False
+    values = np.asarray(st.ComputeFlattened(Usd.TimeCode.EarliestTime()) or [], np.float64).reshape(-1, 2)
+    interpolation = st.GetInterpolation()
+    per_corner = interpolation == UsdGeom.Tokens.faceVarying
+    expected = num_corners if per_corner else num_points
+    if interpolation not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying, UsdGeom.Tokens.faceVarying) or len(values) != expected:
+        return None, False
+    check_values(path, values, "texture coordinate", where)
+    return np.stack([values[:, 0], 1.0 - values[:, 1]], axis=1), per_corner
+
+
+def _diffuse_texture(prim, path: str, where: str) -> np.ndarray | None:
+    """The image a UsdUVTexture feeds into the bound UsdPreviewSurface's diffuseColor, read
+    through USD's asset resolver from the stage's folder or package only; None without one."""
+    material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    if not material:
+        return None
+    for shader_prim in Usd.PrimRange(material.GetPrim()):
+        shader = UsdShade.Shader(shader_prim)
+        if not shader or shader.GetIdAttr().Get() != "UsdUVTexture":
+            continue
+        asset = shader.GetInput("file").Get() if shader.GetInput("file") else None
+        resolved = asset.resolvedPath if asset is not None else ""
+        if not resolved:
+            continue
+        _inside(path, resolved, f"texture {short(asset.path, 60)}")
+        handle = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
+        if handle is None:
+            raise RigImportError(path, f"texture {short(asset.path, 60)} does not open", where=where)
+        if handle.GetSize() > LIMITS.max_file_bytes:
+            raise RigImportError(path, f"texture {short(asset.path, 60)} is over {LIMITS.max_file_bytes // 2**20} MiB", where=where)
+        return decode_texture(path, bytes(handle.GetBuffer()), f"{where}, texture {short(asset.path, 60)}")
+    return None
 
 
 def save_usd(

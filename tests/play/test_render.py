@@ -90,3 +90,49 @@ def test_render_refuses_another_extension(trained_run, tmp_path, capsys):
     assert main(["render", str(trained_run), "--out", str(tmp_path / "r.avi")]) == 2
     err = capsys.readouterr().err
     assert ".gif" in err and ".mp4" in err
+
+
+CESIUM_RENDER = """
+import sys
+import numpy as np
+import physanim_jax  # picks MuJoCo's offscreen GL before mujoco is imported
+from physanim_jax.play.render import render_frames
+from physanim_jax.play.rollout import play_result
+from physanim_jax.ragdoll import build_ragdoll
+from physanim_jax.ragdoll.mapping import motion_to_qpos
+from physanim_jax.rig import load
+
+rig, motions = load(sys.argv[1])
+ragdoll = build_ragdoll(rig, motions)
+q = motion_to_qpos(ragdoll, motions[0])[:31]
+result = play_result(ragdoll, q, q, np.zeros(len(q)), motions[0].fps, motions[0].name)
+for name, kwargs in (("mesh", {}), ("ragdolls", {"ragdolls": True}), ("capsules", {"mesh": False}), ("overlay", {"overlay": True})):
+    np.save(f"{sys.argv[2]}/{name}.npy", render_frames(result, 160, 160, frames=[0, 20], **kwargs))
+"""
+
+
+@pytest.mark.parametrize("character", ["gltf/CesiumMan.glb", "usd/CesiumMan.usdz"])
+def test_render_draws_the_characters_own_mesh(tmp_path, character):
+    """CesiumMan's texture is olive green (and white and blue); nothing else in the picture is
+    green (floor grey, sky light blue, ragdolls blue and orange), so green pixels are its mesh."""
+    proc = subprocess.run([sys.executable, "-c", CESIUM_RENDER, str(DATA / character), str(tmp_path)],
+                          env=subprocess_env(), capture_output=True, text=True, timeout=300, cwd=tmp_path)  # fmt: skip
+    if proc.returncode != 0 and "offscreen rendering is unavailable" in proc.stderr:
+        pytest.skip("no offscreen OpenGL here")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+    def count(name):
+        """(green, orange) pixels per frame and panel: [frames, panels, 2]."""
+        frames = np.load(tmp_path / f"{name}.npy").astype(int)[:, 20:140]  # below the labels, above the status line
+        panels = np.stack(np.split(frames, frames.shape[2] // 160, axis=2), axis=1)
+        r, g, b = panels[..., 0], panels[..., 1], panels[..., 2]
+        green = ((g - r > 20) & (g - b > 40)).sum(axis=(2, 3))
+        orange = ((r > 180) & (r - b > 90)).sum(axis=(2, 3))
+        return np.stack([green, orange], axis=-1)
+
+    mesh, ragdolls, capsules, overlay = (count(n) for n in ("mesh", "ragdolls", "capsules", "overlay"))
+    assert mesh.shape == (2, 2, 2) and overlay.shape == (2, 1, 2)
+    assert np.all(mesh[..., 0] > 100) and np.all(mesh[..., 1] == 0)  # both panels, both frames: the mesh alone
+    assert np.all(ragdolls[:, 1, 1] > 20) and np.all(ragdolls[..., 0] > 50)  # the capsules show through it
+    assert np.all(capsules[..., 0] == 0) and np.all(capsules[:, 1, 1] > 100)  # no mesh: the orange ragdoll
+    assert np.all(overlay[..., 0] > 100)

@@ -3,7 +3,6 @@ their BVH / USDZ twins, hand-made tiny files, and the Khronos validator where it
 
 from __future__ import annotations
 
-import base64
 import json
 import os
 import shutil
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from gltf_files import write_gltf
 from shared_data import DATA
 
 from physanim_jax.geometry import quat
@@ -314,26 +314,6 @@ def tiny(mode="LINEAR", armature=None, clips=((0.0, 1.0),), unit=1.0):
         "buffers": [{"byteLength": len(blob)}],
     }
     return doc, bytes(blob)
-
-
-def write_gltf(path, doc, blob, how="data"):
-    """`doc` at `path`: .glb with `blob` as its BIN chunk, or .gltf with a data URI ("data") or
-    a .bin file beside it ("file")."""
-    doc = json.loads(json.dumps(doc))
-    if path.suffix == ".glb":
-        text = json.dumps(doc).encode()
-        text += b" " * (-len(text) % 4)
-        blob += b"\0" * (-len(blob) % 4)
-        head = struct.pack("<4sII", b"glTF", 2, 28 + len(text) + len(blob))
-        path.write_bytes(head + struct.pack("<I4s", len(text), b"JSON") + text + struct.pack("<I4s", len(blob), b"BIN\0") + blob)
-        return path
-    if how == "file":
-        (path.parent / "tiny data.bin").write_bytes(blob)
-        doc["buffers"][0]["uri"] = "tiny%20data.bin"
-    else:
-        doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(blob).decode()
-    path.write_text(json.dumps(doc))
-    return path
 
 
 @pytest.mark.parametrize("name, how", [("tiny.glb", ""), ("tiny.gltf", "data"), ("tiny.gltf", "file")])
