@@ -103,19 +103,20 @@ def check_html(out: str | os.PathLike) -> Path:
 
 
 def character_gltf(result: PlayResult, reference_only: bool = False) -> bytes | None:
-    """The play result as the character's own glTF (.glb bytes: mesh, skin, textures, and the
-    simulated and reference tracks as animations), or None when the rig has no glTF file to
-    skin (imported from another format). `reference_only`: the reference track alone."""
-    from physanim_jax.play.write import gltf_source
-    from physanim_jax.rig.gltf import save_gltf
+    """The play result as the character in glTF (.glb bytes: mesh, skin, textures, and the
+    simulated and reference tracks as animations; `play.write.save_character_gltf`), or None
+    when its file has no mesh to skin (BVH, FBX, DeepMimic, a skeleton-only USD).
+    `reference_only`: the reference track alone."""
+    from physanim_jax.play.write import gltf_source, save_character_gltf
+    from physanim_jax.rig.loaders import load_skinned_meshes
 
-    source = gltf_source(result.rig)
-    if source is None:
+    meshes = None if gltf_source(result.rig) is not None else load_skinned_meshes(result.rig)
+    if meshes == []:
         return None
     tracks = {"reference": result.reference} if reference_only else {"simulated": result.simulated, "reference": result.reference}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "character.glb"
-        save_gltf(result.rig, tracks, path, source=source)
+        save_character_gltf(result.rig, tracks, path, meshes=meshes)
         return path.read_bytes()
 
 

@@ -73,9 +73,7 @@ def write_tracks(rig, tracks: dict, out: str | os.PathLike, extra: dict | None =
         save_usd(rig, tracks, out, extra=extra or {})
         return [out]
     if out.suffix.lower() in WRITE_SUFFIXES["gltf"]:
-        from physanim_jax.rig.gltf import save_gltf
-
-        save_gltf(rig, tracks, out, source=gltf_source(rig))
+        save_character_gltf(rig, tracks, out)
         return [out]
     from physanim_jax.rig.bvh import save_bvh
 
@@ -85,6 +83,20 @@ def write_tracks(rig, tracks: dict, out: str | os.PathLike, extra: dict | None =
         save_bvh(rig, motion, path)
         written.append(path)
     return written
+
+
+def save_character_gltf(rig, tracks: dict, out: str | os.PathLike, meshes: list | None = None) -> None:
+    """The tracks as the character in glTF: a glTF character's own file with them added (its
+    meshes, skin and textures kept); any other character's skeleton with its skinned meshes
+    where its file has them (a USD character's, `loaders.load_skinned_meshes`; `meshes` if
+    already read)."""
+    from physanim_jax.rig.gltf import save_gltf
+    from physanim_jax.rig.loaders import load_skinned_meshes
+
+    source = gltf_source(rig)
+    if source is None and meshes is None:
+        meshes = load_skinned_meshes(rig)
+    save_gltf(rig, tracks, out, source=source, meshes=() if source is not None else meshes)
 
 
 def gltf_source(rig) -> str | None:

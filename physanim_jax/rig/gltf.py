@@ -34,7 +34,7 @@ import math
 import os
 import struct
 import urllib.parse
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -806,40 +806,24 @@ def _read_motion(
 
 
 def read_skinned_meshes(rig: Rig) -> list[SkinnedMesh]:
-    """The meshes skinned by the skin `rig` was read from (`loaders.load_skinned_meshes`): one
-    `SkinnedMesh` per triangle primitive of every node that uses that skin, with its material's
-    base colour and texture; [] for a skinless file. Points, lines and morph targets are not drawn."""
+    """The meshes skinned over the joints `rig` was read from (`loaders.load_skinned_meshes`):
+    one `SkinnedMesh` per triangle primitive of every node whose skin lists the same joint nodes
+    as the rig's skin (each with its own inverse bind matrices), with its material's base colour
+    and texture; [] for a skinless file. Points, lines and morph targets are not drawn."""
     path = rig.source
     with naming(path):
         f = _read_file(path, images=True)
         skin_index = rig.source_info.get("skin")
         if skin_index is None:
             return []
-        where = f"skin {skin_index}"
-        skin = _object(f.get("skins")[_index(skin_index, len(f.get("skins")), "skin", path)], "skin", path, where)
-        listed = skin.get("joints") if isinstance(skin.get("joints"), list) else []
-        joints = [_index(j, len(f.get("nodes")), "joint node", path, where) for j in listed]
-        if skin.get("inverseBindMatrices") is None:  # identity, as the spec says
-            inverse_bind = np.broadcast_to(np.eye(4), (len(joints), 4, 4))
-        else:
-            inverse_bind = _accessor(f, skin["inverseBindMatrices"], path, where).reshape(-1, 4, 4).transpose(0, 2, 1)
-            if len(inverse_bind) < len(joints):
-                raise RigImportError(path, f"{len(inverse_bind)} inverseBindMatrices for {len(joints)} joints", where=where)
-        check_values(path, inverse_bind, "inverse bind matrix entry", where)
-        inverse_bind = inverse_bind[: len(joints)]
-        if not np.all(np.abs(np.linalg.det(inverse_bind)) > 1e-12):
-            raise RigImportError(path, "an inverse bind matrix is singular", where=where)
-        bind_world = np.linalg.inv(inverse_bind)
         parent = _node_parents(f, path)
         rig_joint = {n: j for j, n in enumerate(rig.source_info["joint_nodes"])}
-        bone_of = np.array([rig_joint.get(n, rig_joint.get(_nearest_joint(n, parent, rig_joint), 0)) for n in joints], np.int64)
-        positions, rotations = bind_poses(bind_world, quat.Y_UP_TO_Z_UP, rig.source_info["scale"])
-        # A rig joint's bind pose is its own skin joint's (a folded joint moves with it rigidly).
-        own = {int(bone_of[k]): k for k in range(len(joints)) if joints[k] in rig_joint}
+        joints = _skin_joints(f, _index(skin_index, len(f.get("skins")), "skin", path), path)
+        skins = {s: _skin_binds(f, s, rig, rig_joint, parent, path) for s in range(len(f.get("skins"))) if set(_skin_joints(f, s, path)) == set(joints)}
         textures: dict[int, np.ndarray | None] = {}
         out = []
         for n, node in enumerate(f.get("nodes")):
-            if node.get("skin") != skin_index or node.get("mesh") is None:
+            if node.get("skin") not in skins or node.get("mesh") is None:
                 continue
             m = _index(node["mesh"], len(f.get("meshes")), "mesh", path, f"node {n}")
             mesh = _object(f.get("meshes")[m], "mesh", path, f"mesh {m}")
@@ -849,9 +833,37 @@ def read_skinned_meshes(rig: Rig) -> list[SkinnedMesh]:
                 prim = _object(prim, "primitive", path, where)
                 if prim.get("mode", 4) != 4 or not isinstance(prim.get("attributes"), dict):
                     continue
-                part = _primitive(f, prim, bone_of, own, positions, rotations, textures, rig, where)
+                part = _primitive(f, prim, *skins[node["skin"]], textures, rig, where)
                 out.append(dataclasses.replace(part, name=f"{_name(mesh, f'mesh_{m}')}_{p}"))
         return out
+
+
+def _skin_joints(f: _File, s: int, path: str) -> list[int]:
+    where = f"skin {s}"
+    skin = _object(f.get("skins")[s], "skin", path, where)
+    listed = skin.get("joints") if isinstance(skin.get("joints"), list) else []
+    return [_index(j, len(f.get("nodes")), "joint node", path, where) for j in listed]
+
+
+def _skin_binds(f: _File, s: int, rig: Rig, rig_joint: dict, parent: np.ndarray, path: str) -> tuple:
+    """(bone_of [skin joints]: the rig joint each skins with, own: rig joint -> its skin joint,
+    bind positions, bind rotations [skin joints]) of skin `s`, from its inverse bind matrices."""
+    where, skin, joints = f"skin {s}", f.get("skins")[s], _skin_joints(f, s, path)
+    if skin.get("inverseBindMatrices") is None:  # identity, as the spec says
+        inverse_bind = np.broadcast_to(np.eye(4), (len(joints), 4, 4))
+    else:
+        inverse_bind = _accessor(f, skin["inverseBindMatrices"], path, where).reshape(-1, 4, 4).transpose(0, 2, 1)
+        if len(inverse_bind) < len(joints):
+            raise RigImportError(path, f"{len(inverse_bind)} inverseBindMatrices for {len(joints)} joints", where=where)
+    check_values(path, inverse_bind, "inverse bind matrix entry", where)
+    inverse_bind = inverse_bind[: len(joints)]
+    if not np.all(np.abs(np.linalg.det(inverse_bind)) > 1e-12):
+        raise RigImportError(path, "an inverse bind matrix is singular", where=where)
+    bone_of = np.array([rig_joint.get(n, rig_joint.get(_nearest_joint(n, parent, rig_joint), 0)) for n in joints], np.int64)
+    positions, rotations = bind_poses(np.linalg.inv(inverse_bind), quat.Y_UP_TO_Z_UP, rig.source_info["scale"])
+    # A rig joint's bind pose is its own skin joint's (a folded joint moves with it rigidly).
+    own = {int(bone_of[k]): k for k in range(len(joints)) if joints[k] in rig_joint}
+    return bone_of, own, positions, rotations
 
 
 def _primitive(f, prim, bone_of, own, positions, rotations, textures, rig, where) -> SkinnedMesh:
@@ -945,7 +957,9 @@ class _Base(NamedTuple):
     start: float  # time of the first written key (s)
 
 
-def save_gltf(rig: Rig, tracks: Mapping[str, Motion], path: str | os.PathLike, source: str | os.PathLike | None = None) -> None:
+def save_gltf(
+    rig: Rig, tracks: Mapping[str, Motion], path: str | os.PathLike, source: str | os.PathLike | None = None, meshes: Sequence[SkinnedMesh] = ()
+) -> None:
     """Write clips of `rig` as glTF 2.0 animations, one per track, named after the track.
 
     Args:
@@ -973,7 +987,9 @@ def save_gltf(rig: Rig, tracks: Mapping[str, Motion], path: str | os.PathLike, s
     Without a source, a skeleton-only file: one node per joint (named after it, rest pose as its
     TRS, Y-up metres), one leaf node "<joint>_end" per End Site, a skin listing them (so
     `load_gltf` reads the skeleton, and turns the unanimated "_end" leaves back into End Sites),
-    no mesh; keys start at 0 s.
+    and `meshes` (the character's own from another format, `loaders.load_skinned_meshes`): each a
+    mesh node with its own skin over the same joint nodes (inverse bind matrices from its bind
+    pose), its four strongest influences per vertex, its texture as a PNG; keys start at 0 s.
 
     Each animation's extras hold the track's exact fps (`_clip_rate` reads it back), so
     `load_gltf` of the output gives every track back at its own rate, within float32 precision.
@@ -991,8 +1007,12 @@ def save_gltf(rig: Rig, tracks: Mapping[str, Motion], path: str | os.PathLike, s
         if not isinstance(motion, Motion):
             raise TypeError(f"{path}: track {name!r} is a {type(motion).__name__}, not a Motion")
         checked_motion(rig, motion)
+    if meshes and source is not None:
+        raise ValueError(f"{path}: a glTF source keeps its own meshes; meshes are for a skeleton-only file")
     base = _skeleton_base(rig) if source is None else _source_base(rig, os.fspath(source))
     buffer = bytearray(base.buffers[0])
+    for mesh in meshes:
+        _add_mesh(base.raw, buffer, mesh)
     names = {a.get("name") for a in base.raw.setdefault("animations", [])}
     for name, motion in tracks.items():
         t, r = _node_transforms(rig, motion.translations, motion.rotations, base)
@@ -1112,6 +1132,71 @@ def _skeleton_base(rig: Rig) -> _Base:
         "animations": [],
     }
     return base._replace(raw=raw)
+
+
+def _add_view(raw: dict, buffer: bytearray, data: bytes, target: int | None = None) -> int:
+    """Append `data` to buffer 0 as a new bufferView (4-byte aligned); its index."""
+    buffer.extend(b"\0" * (-len(buffer) % 4))
+    view = {"buffer": 0, "byteOffset": len(buffer), "byteLength": len(data)}
+    if target is not None:
+        view["target"] = target
+    raw["bufferViews"].append(view)
+    buffer.extend(data)
+    raw["buffers"][0]["byteLength"] = len(buffer)
+    return len(raw["bufferViews"]) - 1
+
+
+def _add_accessor(raw: dict, buffer: bytearray, values: np.ndarray, kind: str, component: int, target: int | None = None) -> int:
+    """Append `values` ([count] or [count, width]) as an accessor in its own bufferView; its index."""
+    dtype = _COMPONENTS[component][0]
+    view = _add_view(raw, buffer, np.ascontiguousarray(values, dtype=dtype).tobytes(), target)
+    acc = {"bufferView": view, "componentType": component, "count": len(values), "type": kind}
+    if target == 34962 and kind == "VEC3":  # POSITION must carry its bounds
+        acc.update(min=np.min(values, axis=0).tolist(), max=np.max(values, axis=0).tolist())
+    raw["accessors"].append(acc)
+    return len(raw["accessors"]) - 1
+
+
+def _add_mesh(raw: dict, buffer: bytearray, mesh: SkinnedMesh) -> None:
+    """Append `mesh` to a skeleton-only document (`_skeleton_base`): a node with the mesh and
+    its own skin over the joint nodes, in the file's frame (Y-up metres)."""
+    import io
+
+    from PIL import Image
+
+    to_file = quat.conj(quat.Y_UP_TO_Z_UP)
+    joints = raw["skins"][0]["joints"]
+    # Bind matrices: the mesh's bind pose for its bones, the rest pose for the other nodes.
+    rest = _world(_scene(_File(raw, [], {}), joints, _node_parents(_File(raw, [], {}), ""), ""), 1, [], None)
+    bind = np.stack([rest[n][0] for n in joints])
+    for k, j in enumerate(mesh.bones):
+        bind[j] = _trs_matrices(quat.rotate(to_file, mesh.bind_positions[k]), quat.mul(quat.mul(to_file, mesh.bind_rotations[k]), quat.Y_UP_TO_Z_UP), np.ones(3))
+    inverse = np.linalg.inv(bind).transpose(0, 2, 1).reshape(len(joints), 16)  # column-major
+    weights = np.zeros((len(mesh.vertices), len(joints)))
+    for j, v, w in zip(mesh.bones, mesh.bone_vertices, mesh.bone_weights, strict=True):
+        weights[v, j] = w
+    top = np.argsort(-weights, axis=1)[:, :4]
+    strongest = np.take_along_axis(weights, top, axis=1)
+    strongest /= strongest.sum(axis=1, keepdims=True)
+    attributes = {
+        "POSITION": _add_accessor(raw, buffer, quat.rotate(to_file, mesh.vertices), "VEC3", 5126, 34962),
+        "JOINTS_0": _add_accessor(raw, buffer, np.where(strongest > 0, top, 0), "VEC4", 5123, 34962),
+        "WEIGHTS_0": _add_accessor(raw, buffer, strongest, "VEC4", 5126, 34962),
+    }
+    material = {"name": mesh.name, "pbrMetallicRoughness": {"baseColorFactor": mesh.rgba.tolist(), "metallicFactor": 0.0, "roughnessFactor": 1.0}}
+    if mesh.texture is not None:
+        attributes["TEXCOORD_0"] = _add_accessor(raw, buffer, mesh.texcoords, "VEC2", 5126, 34962)
+        png = io.BytesIO()
+        Image.fromarray(mesh.texture).save(png, format="PNG")
+        raw.setdefault("images", []).append({"bufferView": _add_view(raw, buffer, png.getvalue()), "mimeType": "image/png"})
+        raw.setdefault("textures", []).append({"source": len(raw["images"]) - 1})
+        material["pbrMetallicRoughness"]["baseColorTexture"] = {"index": len(raw["textures"]) - 1}
+    raw.setdefault("materials", []).append(material)
+    primitive = {"attributes": attributes, "indices": _add_accessor(raw, buffer, mesh.faces.ravel(), "SCALAR", 5125, 34963)}
+    raw.setdefault("meshes", []).append({"name": mesh.name, "primitives": [{**primitive, "material": len(raw["materials"]) - 1}]})
+    raw["skins"].append({"name": mesh.name, "joints": joints, "skeleton": joints[0], "inverseBindMatrices": _add_accessor(raw, buffer, inverse, "MAT4", 5126)})
+    raw["nodes"].append({"name": mesh.name, "mesh": len(raw["meshes"]) - 1, "skin": len(raw["skins"]) - 1})
+    raw["scenes"][0]["nodes"].append(len(raw["nodes"]) - 1)
 
 
 def _node_transforms(rig: Rig, translations: np.ndarray, rotations: np.ndarray, base: _Base) -> tuple[np.ndarray, np.ndarray]:

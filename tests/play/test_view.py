@@ -21,17 +21,17 @@ def page(trained_run, tmp_path_factory):
     return out
 
 
-@pytest.fixture(scope="module")
-def cesium_result():
-    """A play result of CesiumMan (a glTF character with a skinned, textured mesh) whose
-    simulation is its clip's first second, as the ragdoll plays it (no policy needed to show
-    that the page draws the mesh where the ragdoll is)."""
+@pytest.fixture(scope="module", params=["gltf/CesiumMan.glb", "usd/CesiumMan.usdz"], ids=["gltf", "usd"])
+def cesium_result(request):
+    """A play result of CesiumMan (a character with a skinned, textured mesh, from its glTF or
+    its USDZ) whose simulation is its clip's first second, as the ragdoll plays it (no policy
+    needed to show that the page draws the mesh where the ragdoll is)."""
     from physanim_jax.play.rollout import play_result
     from physanim_jax.ragdoll import build_ragdoll
     from physanim_jax.ragdoll.mapping import motion_to_qpos
     from physanim_jax.rig import load
 
-    rig, motions = load(DATA / "gltf" / "CesiumMan.glb")
+    rig, motions = load(DATA / request.param)
     ragdoll = build_ragdoll(rig, motions)
     q = motion_to_qpos(ragdoll, motions[0])[:31]
     return play_result(ragdoll, q, q, np.zeros(len(q)), motions[0].fps, motions[0].name)
@@ -62,7 +62,7 @@ def test_the_page_holds_everything_it_draws(page):
     np.testing.assert_allclose(frame["reference"], frame["simulated"], atol=1e-3)
 
 
-def test_a_gltf_character_page_carries_its_own_mesh_and_a_bvh_one_none(cesium_page, page):
+def test_a_skinned_characters_page_carries_its_mesh_and_a_bvh_one_none(cesium_page, page):
     import base64
 
     from pygltflib import GLTF2
@@ -98,7 +98,7 @@ def screenshot(page, tmp_path) -> np.ndarray:
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
-def test_a_gltf_character_is_drawn_as_its_skinned_mesh_in_chromium(cesium_page, tmp_path):
+def test_a_skinned_character_is_drawn_as_its_mesh_in_chromium(cesium_page, tmp_path):
     """CesiumMan's texture is olive green, white and blue; nothing else on the page is green
     (floor grey, sky blue-grey, ragdolls orange and blue), so green pixels are the skinned mesh."""
     pixels = screenshot(cesium_page, tmp_path)[40:]  # below the legend (its "simulated" is orange)

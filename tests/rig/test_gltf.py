@@ -53,19 +53,22 @@ def varied(motion):
 
 
 @pytest.fixture(scope="module")
-def written(tmp_path_factory, cmu, cesium, cmu_bvh):
+def written(tmp_path_factory, cmu, cesium, cmu_bvh, cesium_usd):
     """name -> (output path, the rig and tracks written): the CMU glb and CesiumMan written back
-    into their sources (.glb and .gltf), the BVH rig as a skeleton-only .glb."""
+    into their sources (.glb and .gltf), the BVH rig as a skeleton-only .glb, the USDZ CesiumMan
+    as a skeleton-only .glb with its skinned mesh."""
     folder = tmp_path_factory.mktemp("gltf_out")
     out = {}
     for name, (rig, motions), source, suffix in [
         ("cmu", cmu, CMU_GLB, ".glb"),
         ("cesium", cesium, CESIUM_GLB, ".gltf"),
         ("bvh", cmu_bvh, None, ".glb"),
+        ("usd", cesium_usd, None, ".glb"),
     ]:
         tracks = {"simulated": varied(motions[0]), "reference": motions[0]}
         path = folder / f"{name}{suffix}"
-        gltf.save_gltf(rig, tracks, path, source=source)
+        meshes = loaders.load_skinned_meshes(rig) if name == "usd" else ()
+        gltf.save_gltf(rig, tracks, path, source=source, meshes=meshes)
         out[name] = (path, rig, tracks)
     return out
 

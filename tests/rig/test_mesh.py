@@ -15,6 +15,7 @@ from shared_data import DATA
 
 from physanim_jax.geometry import quat
 from physanim_jax.play.render import MESH_GROUP, mesh_bones, pose_mesh, render_model
+from physanim_jax.play.write import save_character_gltf
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load, motion_fk
 from physanim_jax.rig.loaders import load_skinned_meshes
@@ -26,12 +27,18 @@ ARM = DATA / "usd" / "skinnedArm.usda"
 
 
 @pytest.fixture(scope="module")
-def characters():
-    """file -> (rig, motions, meshes, ragdoll)."""
+def characters(tmp_path_factory):
+    """file -> (rig, motions, meshes, ragdoll); "usdz_as.glb": the USDZ CesiumMan and its clip
+    written as glTF (`save_character_gltf`: its skeleton, mesh and texture) and read back."""
     out = {}
     for path in (CESIUM_GLB, CESIUM_USDZ, ARM):
         rig, motions = load(path)
         out[path.name] = (rig, motions, load_skinned_meshes(rig), build_ragdoll(rig, motions))
+    written = tmp_path_factory.mktemp("mesh") / "usdz_as.glb"
+    usd_rig, usd_motions = out[CESIUM_USDZ.name][:2]
+    save_character_gltf(usd_rig, {"clip": usd_motions[0]}, written)
+    rig, motions = load(written)
+    out[written.name] = (rig, motions, load_skinned_meshes(rig), build_ragdoll(rig, motions))
     return out
 
 
@@ -88,11 +95,18 @@ def usdskel_skinned(path, time: float) -> np.ndarray:
 
 @pytest.mark.parametrize(
     "name, twin, frame",
-    [(CESIUM_USDZ.name, CESIUM_USDZ, 20), (CESIUM_GLB.name, CESIUM_USDZ, 20), (CESIUM_GLB.name, CESIUM_USDZ, 37), (ARM.name, ARM, 9)],
+    [
+        (CESIUM_USDZ.name, CESIUM_USDZ, 20),
+        (CESIUM_GLB.name, CESIUM_USDZ, 20),
+        (CESIUM_GLB.name, CESIUM_USDZ, 37),
+        (ARM.name, ARM, 9),
+        ("usdz_as.glb", CESIUM_USDZ, 30),
+    ],
 )
 def test_mujoco_skins_the_mesh_where_usdskel_does(characters, name, twin, frame):
     """The rig's pose at a clip frame, put on the mesh's bones, gives UsdSkel's skinned points
-    at that frame's time code; the glTF character against its USDZ twin's skinning too."""
+    at that frame's time code; the glTF character against its USDZ twin's skinning too, and the
+    USDZ character after a round trip through the glTF writer."""
     rig, motions, meshes, ragdoll = characters[name]
     twin_rig = characters[twin.name][0]
     time = twin_rig.source_info["animation_start_time_codes"][0] + frame * twin_rig.source_info["time_codes_per_second"] / motions[0].fps
