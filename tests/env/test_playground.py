@@ -5,12 +5,9 @@ and reset them to their first state."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from mujoco_playground import wrapper
 
 from physanim_jax.env.playground import PlaygroundEnv
-
-pytestmark = pytest.mark.filterwarnings("ignore:JAXopt is no longer maintained:DeprecationWarning")  # Brax imports it
 
 
 def test_playgrounds_wrappers_batch_end_and_reset_it(cmu_c_env):

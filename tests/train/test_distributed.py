@@ -16,7 +16,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 from training_runs import TINY_PPO, subprocess_env
 
 from physanim_jax.checkpoints import Checkpointer
@@ -85,26 +84,32 @@ def _run(run_dir, physics: str, processes: int, signal_after: int = 0) -> list[d
     return results
 
 
-@pytest.mark.parametrize("physics", ["mujoco", "mjx"])
-def test_two_processes_train_stop_together_resume_and_match_one_process_with_two_devices(tmp_path, physics):
+def test_two_processes_train_stop_together_resume_and_match_one_process_with_two_devices(tmp_path):
     """A SIGUSR1 to process 1 alone after iteration 1 stops both after iteration 2 (they agree
     on it), with that checkpoint written collectively; the same command resumes in both and
-    ends on the parameters of one process with two devices (MJX: of two processes not
-    interrupted), bit for bit."""
+    ends on the parameters of one process with two devices, bit for bit (the C engine)."""
     batch, run = TINY_PPO.batch_size, tmp_path / "two"
-    stopped = _run(run, physics, processes=2, signal_after=1)
+    stopped = _run(run, "mujoco", processes=2, signal_after=1)
     assert [(r["process"], r["processes"], r["devices"], r["local_devices"]) for r in stopped] == [(0, 2, 2, 1), (1, 2, 2, 1)]
     assert [r["env_steps"] for r in stopped] == [2 * batch, 2 * batch]
     assert all(r["stopped"].startswith(f"stopped by SIGUSR1 after step {2 * batch}") for r in stopped), stopped
     assert Checkpointer(run / "checkpoints", read_only=True).all_steps() == [2 * batch]
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 2  # process 0 alone logs
-    resumed = _run(run, physics, processes=2)
+    resumed = _run(run, "mujoco", processes=2)
     assert [r["env_steps"] for r in resumed] == [3 * batch, 3 * batch] and not any(r["stopped"] for r in resumed)
     assert resumed[0]["params"] == resumed[1]["params"]  # replicated: every process holds the same
-    if physics == "mujoco":
-        (whole,) = _run(tmp_path / "one", physics, processes=1)
-        assert (whole["processes"], whole["devices"], whole["env_steps"]) == (1, 2, 3 * batch)
-    else:  # MJX: two processes uninterrupted (their compiled programs are cached, one process's are not)
-        whole = _run(tmp_path / "straight", physics, processes=2)[0]
+    (whole,) = _run(tmp_path / "one", "mujoco", processes=1)
+    assert (whole["processes"], whole["devices"], whole["env_steps"]) == (1, 2, 3 * batch)
     for a, b in zip(resumed[0]["params"], whole["params"], strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_mjx_trains_over_two_processes(tmp_path):
+    """MJX's physics on each process's own device (its model put there, not on process 0's):
+    three iterations over two processes, the same finite parameters in both. How
+    runs stop and resume is the backends' common code, tested above on the C engine."""
+    batch = TINY_PPO.batch_size
+    results = _run(tmp_path / "mjx", "mjx", processes=2)
+    assert [(r["processes"], r["local_devices"], r["env_steps"], r["stopped"]) for r in results] == [(2, 1, 3 * batch, None)] * 2
+    assert results[0]["params"] == results[1]["params"]
+    assert all(np.isfinite(np.asarray(p)).all() for p in results[0]["params"])
