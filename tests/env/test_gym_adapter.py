@@ -2,10 +2,13 @@
 vector env steps a batch, restarts ended episodes in the same step and is seeded."""
 
 import numpy as np
+import pytest
 
 from physanim_jax.env.gym_adapter import GymnasiumEnv, GymnasiumVectorEnv
 
 
+# Observations are unbounded (positions, velocities): the checker's note that -inf/inf bounds are "probably" wrong does not apply.
+@pytest.mark.filterwarnings("ignore:.*Box observation space (minimum|maximum) value is:UserWarning")
 def test_the_single_env_passes_gymnasiums_checker(cmu_c_env):
     from gymnasium.utils.env_checker import check_env
 
