@@ -27,6 +27,7 @@ from pathlib import Path
 import yaml
 
 import physanim_jax  # noqa: F401  (sets the XLA:CPU workaround flag before JAX starts)
+from physanim_jax.checkpoints import Checkpointer
 from physanim_jax.train.config import TrainConfig, from_dict, to_dict
 from physanim_jax.train.evaluate import (
     EvalConfig,
@@ -106,6 +107,10 @@ def main() -> None:
     rows = [summary_row(0.0, 0, zero) | {"policy": "zero"}]
     print_row(rows[0], forces)
 
+    checkpoints = Path(args.run) / "checkpoints"
+    resumed_at = (Checkpointer(checkpoints, read_only=True).latest_step() or 0) if checkpoints.is_dir() else 0
+    if resumed_at:  # the table's minutes and the rate below are this resumption's
+        print(f"resuming {args.run} at {resumed_at:,} env steps")
     t0 = time.perf_counter()
     evaluating = 0.0  # seconds spent evaluating, not training
     last = [0.0]
@@ -126,7 +131,7 @@ def main() -> None:
     final = evaluate(act, (result.state.params, result.state.normalizer))
     rows.append(summary_row(minutes, result.env_steps, final) | {"policy": "trained"})
     print_row(rows[-1], forces)
-    print(f"\nenv steps/s over the run, setup and compilation included: {result.env_steps / (60.0 * minutes):,.0f}")
+    print(f"\nenv steps/s over the run, setup and compilation included: {(result.env_steps - resumed_at) / (60.0 * minutes):,.0f}")
     print("\nzero action:\n" + format_table(zero))
     print(f"\ntrained ({minutes:.1f} min, {result.env_steps:,} env steps):\n" + format_table(final))
     out = Path(args.run) / "time_to_track.json"
