@@ -280,18 +280,26 @@ def _accessor(f: _File, index: Any, path: str, where: str) -> np.ndarray:
     return values
 
 
-def _view_values(f: _File, view_index: Any, offset: Any, dtype: str, width: int, count: int, path: str, where: str) -> np.ndarray:
-    """[count, width] float64 read from a bufferView at `offset`, with its byteStride."""
+def _view_range(f: _File, view_index: Any, path: str, where: str) -> tuple[int, dict, int, int, int]:
+    """(index, entry, buffer, byteOffset, byteLength) of bufferView `view_index`, its bytes checked to lie in its buffer."""
     v = _index(view_index, len(f.get("bufferViews")), "bufferView", path, where)
     view = f.get("bufferViews")[v]
     b = _index(view.get("buffer"), len(f.buffers), "buffer", path, f"{where}, bufferView {v}")
     start, length = view.get("byteOffset", 0), view.get("byteLength")
-    if not (_whole(start) and _whole(length) and _whole(offset)) or start + length > len(f.buffers[b]):
+    if not (_whole(start) and _whole(length)) or start + length > len(f.buffers[b]):
         raise RigImportError(
             path,
             f"bufferView {v} (bytes {short(start)}+{short(length)}) is outside buffer {b} ({len(f.buffers[b]):,} bytes)",
             where=where,
         )
+    return v, view, b, start, length
+
+
+def _view_values(f: _File, view_index: Any, offset: Any, dtype: str, width: int, count: int, path: str, where: str) -> np.ndarray:
+    """[count, width] float64 read from a bufferView at `offset`, with its byteStride."""
+    v, view, b, start, length = _view_range(f, view_index, path, where)
+    if not _whole(offset):
+        raise RigImportError(path, f"byteOffset {short(offset)} is not a whole number", where=where)
     item = np.dtype(dtype).itemsize
     stride = view.get("byteStride") or item * width
     end = offset + stride * (count - 1) + item * width if _whole(stride) else -1
@@ -924,12 +932,7 @@ def _texture(f: _File, index: Any, cache: dict, path: str, where: str) -> np.nda
     if i not in cache:
         image, where = f.get("images")[i], f"{where}, image {i}"
         if image.get("bufferView") is not None:
-            v = _index(image["bufferView"], len(f.get("bufferViews")), "bufferView", path, where)
-            view = f.get("bufferViews")[v]
-            start, length = view.get("byteOffset", 0), view.get("byteLength")
-            b = _index(view.get("buffer"), len(f.buffers), "buffer", path, where)
-            if not (_whole(start) and _whole(length)) or start + length > len(f.buffers[b]):
-                raise RigImportError(path, f"bufferView {v} is outside buffer {b}", where=where)
+            _, _, b, start, length = _view_range(f, image["bufferView"], path, where)
             data = f.buffers[b][start : start + length]
         elif isinstance(image.get("uri"), str) and image["uri"].startswith("data:"):
             data = _decode_data_uri(image["uri"], path, i)
@@ -1234,9 +1237,8 @@ def _add_animation(base: _Base, buffer: bytearray, name: str, nodes: list[int], 
     xyzw = np.concatenate([r[:1], r[1:] * flips[..., None]])[..., [1, 2, 3, 0]]
     arrays = [times] + [a[:, j] for j in range(len(nodes)) for a in (t, xyzw)]
     chunks = [np.ascontiguousarray(a, dtype="<f4").tobytes() for a in arrays]
-    buffer.extend(b"\0" * (-len(buffer) % 4))
-    view = len(raw.setdefault("bufferViews", []))
-    raw["bufferViews"].append({"buffer": 0, "byteOffset": len(buffer), "byteLength": sum(map(len, chunks))})
+    raw.setdefault("bufferViews", [])
+    view = _add_view(raw, buffer, b"".join(chunks))
     accessors = raw.setdefault("accessors", [])
     first, offset = len(accessors), 0
     for a, chunk in zip(arrays, chunks):
@@ -1246,8 +1248,6 @@ def _add_animation(base: _Base, buffer: bytearray, name: str, nodes: list[int], 
             acc.update(min=[float(a.min())], max=[float(a.max())])
         accessors.append(acc)
         offset += len(chunk)
-    buffer.extend(b"".join(chunks))
-    raw["buffers"][0]["byteLength"] = len(buffer)
     samplers = [{"input": first, "output": first + 1 + k, "interpolation": "LINEAR"} for k in range(2 * len(nodes))]
     channels = [
         {"sampler": 2 * j + k, "target": {"node": n, "path": p}}

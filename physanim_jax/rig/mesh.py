@@ -17,7 +17,7 @@ import io
 import numpy as np
 
 from physanim_jax.geometry import quat
-from physanim_jax.rig.skeleton import RigImportError
+from physanim_jax.rig.skeleton import RigImportError, locals_from_world
 
 MAX_TEXTURE_SIDE = 1024
 """Textures are scaled down to at most this many pixels a side: a 4k texture in every rendered
@@ -106,9 +106,7 @@ def decode_texture(path: str, data: bytes, where: str) -> np.ndarray:
 def bind_poses(world: np.ndarray, basis: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
     """(positions [B, 3], rotations [B, 4]) of column-vector world matrices [B, 4, 4] in the file's
     frame and unit, carried into the rig's (`skeleton.change_basis`'s basis and scale); a scale
-    in a matrix is dropped (its nearest rotation), as the importers drop node scales."""
-    r = quat.to_matrix(basis)
-    u, _, vt = np.linalg.svd(world[:, :3, :3])
-    rot = u @ vt
-    rot = np.where(np.linalg.det(rot)[:, None, None] < 0, -rot, rot)
-    return scale * world[:, :3, 3] @ r.T, quat.from_matrix(r @ rot @ r.T)
+    in a matrix is dropped (its nearest rotation, `skeleton.locals_from_world`), as the importers
+    drop node scales."""
+    positions, rotations = locals_from_world(np.swapaxes(world, -1, -2)[:, None], np.array([-1]))  # B one-joint "frames"
+    return scale * quat.rotate(basis, positions[:, 0]), quat.mul(quat.mul(basis, rotations[:, 0]), quat.conj(basis))
