@@ -85,14 +85,19 @@ class FailureStartConfig:
     (clip, bin), exponentially smoothed counts of the control steps spent there and of the
     failures there; a reset draws its bin from (1 - uniform_share) x the failure rates (each
     also lifting the bin before it by `lookback`), normalised, + uniform_share x the uniform
-    start, and its frame uniformly in the bin (`env.starts`). Clip playback only: the other
-    controllers blend and warp, so their poses are no clip's frames to bin, and start as their
-    own reset says."""
+    start, and its frame uniformly in the bin (`env.starts`). Clip playback by default; `steered`
+    extends it to the state machine and motion matching."""
 
     enabled: bool = True
     """On by default: at equal steps it survived more pushes than uniform starts on the pushed
     DeepMimic walk (the README's defaults table). Off: the uniform start (DeepMimic's reference
     state initialisation)."""
+    steered: bool = False
+    """Also for the steered controllers (state machine, motion matching): a step is binned by the
+    clip frame the controller plays (`KinematicController.playing`, a blend's destination) and a
+    start drawn at a bin's frame goes through the controller's `start` (its command then follows
+    that clip, as in evaluation). Off by default: they then start as their own reset says (a
+    uniform clip and frame); a run with it on is in the README's steering results."""
     bin_seconds: float = 1.0
     """Width of a start bin (BeyondMimic: one second of motion), so a 1 s walk cycle is one bin
     and an 8 s clip eight."""

@@ -3,7 +3,7 @@
 Four skeletons, each feeding the next: the reference character (a kinematic controller,
 `EnvConfig.kinematic`) -> the reference ragdoll (its pose as ragdoll coordinates, with
 kinematics but no physics: `features.ReferenceTable` for clip frames as they are, else the
-pose's kinematics each step) -> the simulated ragdoll (the physics backend, driven by
+pose's kinematics each step, in JAX: `ragdoll.kinematics`) -> the simulated ragdoll (the physics backend, driven by
 the policy through the motor update) -> the target animation rig (`qpos_to_pose` of the
 simulated qpos, through `ragdoll.mapping`; reachable from `EnvState.physics`).
 
@@ -27,12 +27,13 @@ from physanim_jax.env.config import EnvConfig
 from physanim_jax.env.features import Features, features, make_body_tables, make_reference_table, reference_features
 from physanim_jax.env.observations import OBSERVATIONS
 from physanim_jax.env.perturbations import Perturbations, PerturbationState
-from physanim_jax.env.physics import make_physics
+from physanim_jax.env.physics import Kinematics, make_physics
 from physanim_jax.env.rewards import REWARDS, head_distance
 from physanim_jax.env.starts import StartSampler
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library
 from physanim_jax.kinematic.controllers import make_controller, state_machine_of
+from physanim_jax.ragdoll import kinematics
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
 from physanim_jax.rig.skeleton import Motion
@@ -94,6 +95,8 @@ class DReConEnv:
         self.tables = make_body_tables(ragdoll, config.observed_bodies)
         # Only controllers that play clip frames as they are read the per-frame table.
         self.reference = None if self.controller.clip_frame is None else make_reference_table(self.model, self.tables, self.library)
+        self.tree = None if self.reference is not None else kinematics.make_tree(self.model)
+        """The ragdoll's kinematic tree, for the other controllers' reference poses."""
         self.physics = make_physics(config.physics, self.model, config.substeps, config.physics_threads)
         self.qpos_adr = jnp.asarray(ragdoll.qpos_adr, jnp.int32)
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
@@ -105,10 +108,12 @@ class DReConEnv:
         """How far (m) the reference may be from the simulated root (`EnvConfig.reference_leash`;
         0: never moved)."""
         self.start_sampler = None
-        """The failure-weighted start distribution (`starts.StartSampler`; None: off, or a
-        controller that plays no clip frames as they are, which starts as its reset says)."""
-        if config.failure_starts.enabled and self.controller.clip_frame is not None:
-            self.start_sampler = StartSampler(self.library, config.failure_starts)
+        """The failure-weighted start distribution (`starts.StartSampler`; None: off, or a steered
+        controller without `FailureStartConfig.steered`, which starts as its reset says)."""
+        starts = config.failure_starts
+        if starts.enabled and (self.controller.clip_frame is not None or (starts.steered and self.controller.playing is not None)):
+            self.start_sampler = StartSampler(self.library, starts)
+        self._start_frame = self.controller.clip_frame or self.controller.playing
         self.feedforward_gain = jnp.asarray(ragdoll.kd / ragdoll.kp, jnp.float32)
         # The limits MuJoCo clamps ctrl to (the MJCF's six-digit values; actuators in hinge order),
         # so the targets' scaling and the engine's clamp use one set, the one the sidecar states.
@@ -140,11 +145,12 @@ class DReConEnv:
     def reference_features(self, controller: Any, pose: tuple[jax.Array, jax.Array] | None = None) -> Features:
         """The reference ragdoll's `Features` at a controller state: a table lookup when the
         controller plays clip frames as they are, else the kinematics of its pose (`pose`, the
-        controller's (qpos, qvel) when already computed) through the physics backend."""
+        controller's (qpos, qvel) when already computed), in JAX (`ragdoll.kinematics`)."""
         if self.controller.clip_frame is not None:
             return reference_features(self.reference, self.controller.clip_frame(controller))
         qpos, qvel = self.controller.pose(controller) if pose is None else pose
-        return features(self.tables, self.physics.kinematics(self.physics.init(qpos, qvel)))
+        body = kinematics.kinematics(self.tree, self.model.nbody, qpos, qvel)
+        return features(self.tables, Kinematics(qpos, qvel, *body))
 
     def _observe_state(self, sim: Features, ref: Features, controller: Any, action: jax.Array) -> jax.Array:
         c = self.controller
@@ -166,8 +172,8 @@ class DReConEnv:
         return self._begin(self.controller.start(self.start_sampler.draw(start_weights, k_draw), k_start), key)
 
     def start_bin(self, state: EnvState) -> jax.Array:
-        """The `start_sampler`'s (flattened) bin of the clip frame the reference is at."""
-        return self.start_sampler.locate(self.controller.clip_frame(state.reference))
+        """The `start_sampler`'s (flattened) bin of the clip frame the reference is at (plays)."""
+        return self.start_sampler.locate(self._start_frame(state.reference))
 
     def reset_from(self, start: PlaybackState, key: jax.Array) -> EnvState:
         """An episode starting at a clip frame (`start`: clip, frame, root offset; evaluation and

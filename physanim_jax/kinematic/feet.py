@@ -3,8 +3,8 @@ planted.
 
 `make_soles(ragdoll)` describes, once on the host, points fixed on each leg's foot colliders (a
 box's corners, points on a capsule's or sphere's end caps) and the body chain from the root to
-them; `sole_points(soles, qpos)` is their world positions by forward kinematics (MuJoCo's rules
-for free and hinge joints), cheap enough to run every control step under vmap. The host-side
+them; `sole_points(soles, qpos)` is their world positions by forward kinematics
+(`ragdoll.kinematics`), cheap enough to run every control step under vmap. The host-side
 `world_sole_points` gives the same points from MuJoCo's own kinematics, for measuring clips.
 
 `planted_slip` is what the motion-matching controller corrects each step: how far the point a
@@ -25,6 +25,7 @@ from flax import struct
 
 from physanim_jax.geometry import quat
 from physanim_jax.ragdoll.builder import Ragdoll
+from physanim_jax.ragdoll.kinematics import Tree, frames, make_tree
 
 PLANTED_HEIGHT = 0.01
 """m: a foot is planted where its lowest point stays this close to the floor for three frames.
@@ -42,21 +43,13 @@ class Soles(struct.PyTreeNode):
 
     Attributes:
       points: [F, P, 3] each leg's sole points in their body's frame.
-      point_body: [F, P] index into `bodies` of each point's body.
-      body_pos, body_quat: [B, 3], [B, 4] each chain body's frame in its parent's (MuJoCo's).
-      hinge_adr, hinge_axis, hinge_pos: [B, H] qpos address (-1: none), [B, H, 3] axis and anchor
-        of each body's hinges, in order.
-      parents: index into `bodies` of each body's parent (-1: the root, on the free joint).
+      point_body: [F, P] index into `tree` of each point's body.
+      tree: the body chain from the root to the feet (`ragdoll.kinematics.Tree`).
     """
 
     points: jax.Array
     point_body: jax.Array
-    body_pos: jax.Array
-    body_quat: jax.Array
-    hinge_adr: jax.Array
-    hinge_axis: jax.Array
-    hinge_pos: jax.Array
-    parents: tuple[int, ...] = struct.field(pytree_node=False)
+    tree: Tree
 
 
 def _geom_points(model: mujoco.MjModel, g: int) -> np.ndarray:
@@ -77,15 +70,8 @@ def make_soles(ragdoll: Ragdoll, legs: Sequence[Sequence[int]]) -> Soles:
     `motion_matching.leg_bodies`); every leg must have the same number of sole points."""
     model = ragdoll.model
     feet_ids = [[int(ragdoll.body_ids[b]) for b in leg] for leg in legs]
-    chain: list[int] = []
-    for body in sorted({i for leg in feet_ids for i in leg}):
-        path = []
-        while body > 0:
-            path.append(body)
-            body = int(model.body_parentid[body])
-        chain.extend(b for b in reversed(path) if b not in chain)
-    chain.sort()  # MuJoCo's body order puts parents first
-    where = {b: i for i, b in enumerate(chain)}
+    tree = make_tree(model, [b for leg in feet_ids for b in leg])
+    where = {b: i for i, b in enumerate(tree.ids)}
     per_leg = []
     for leg in feet_ids:
         pts, owner = [], []
@@ -98,78 +84,23 @@ def make_soles(ragdoll: Ragdoll, legs: Sequence[Sequence[int]]) -> Soles:
         per_leg.append((np.concatenate(pts), np.array(owner)))
     if len({len(p) for p, _ in per_leg}) != 1:
         raise ValueError("the feet have different collider shapes: their sole points cannot be stacked")
-    hinges = [[j for j in range(model.njnt) if model.jnt_bodyid[j] == b and model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE] for b in chain]
-    width = max(1, max(len(h) for h in hinges))
-    adr = np.full((len(chain), width), -1, np.int32)
-    axis = np.zeros((len(chain), width, 3))
-    pos = np.zeros((len(chain), width, 3))
-    for i, hs in enumerate(hinges):
-        for k, j in enumerate(hs):
-            adr[i, k], axis[i, k], pos[i, k] = model.jnt_qposadr[j], model.jnt_axis[j], model.jnt_pos[j]
-    parents = tuple(where.get(int(model.body_parentid[b]), -1) for b in chain)
-    if parents[0] != -1 or chain[0] != 1:
-        raise ValueError("the feet's chain must start at the ragdoll's root body")
     return Soles(
         points=jnp.asarray(np.stack([p for p, _ in per_leg]), jnp.float32),
         point_body=jnp.asarray(np.stack([o for _, o in per_leg]), jnp.int32),
-        body_pos=jnp.asarray(model.body_pos[chain], jnp.float32),
-        body_quat=jnp.asarray(model.body_quat[chain], jnp.float32),
-        hinge_adr=jnp.asarray(adr),
-        hinge_axis=jnp.asarray(axis, jnp.float32),
-        hinge_pos=jnp.asarray(pos, jnp.float32),
-        parents=parents,
-    )
-
-
-def _rotations(axes: jax.Array, angles: jax.Array) -> jax.Array:
-    """[..., 3, 3] rotation matrices about unit `axes` [..., 3] by `angles` [...] (Rodrigues):
-    a few array operations for every hinge at once, which XLA:CPU runs far faster than a chain
-    of per-hinge quaternion products."""
-    x, y, z = axes[..., 0], axes[..., 1], axes[..., 2]
-    zero = jnp.zeros_like(x)
-    k = jnp.stack([jnp.stack([zero, -z, y], -1), jnp.stack([z, zero, -x], -1), jnp.stack([-y, x, zero], -1)], -2)
-    s, c = jnp.sin(angles)[..., None, None], jnp.cos(angles)[..., None, None]
-    return jnp.eye(3) + s * k + (1.0 - c) * (k @ k)
-
-
-def _matrix(q: jax.Array) -> jax.Array:
-    """[3, 3] rotation matrix of a unit (w, x, y, z) quaternion."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
+        tree=tree,
     )
 
 
 def sole_points(soles: Soles, qpos: jax.Array) -> jax.Array:
     """[F, P, 3] world positions of the sole points at `qpos` [nq] (the root on its free joint)."""
-    angles = jnp.where(soles.hinge_adr >= 0, qpos[jnp.maximum(soles.hinge_adr, 0)], 0.0)
-    hinge = _rotations(soles.hinge_axis, angles)  # [B, H, 3, 3]
-    fixed = jax.vmap(_matrix)(soles.body_quat)  # [B, 3, 3]
-    positions, rotations = [], []
-    for b, parent in enumerate(soles.parents):
-        if parent < 0:  # a free joint places its body in the world directly
-            pos, rot = qpos[:3], _matrix(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))
-        else:
-            pos = positions[parent] + rotations[parent] @ soles.body_pos[b]
-            rot = rotations[parent] @ fixed[b]
-        for k in range(soles.hinge_adr.shape[1]):
-            anchor = pos + rot @ soles.hinge_pos[b, k]
-            rot = rot @ hinge[b, k]
-            pos = anchor - rot @ soles.hinge_pos[b, k]  # the anchor stays put
-        positions.append(pos)
-        rotations.append(rot)
-    positions, rotations = jnp.stack(positions), jnp.stack(rotations)
+    positions, rotations = frames(soles.tree, qpos)
     return positions[soles.point_body] + jnp.einsum("fpij,fpj->fpi", rotations[soles.point_body], soles.points)
 
 
 def world_sole_points(ragdoll: Ragdoll, soles: Soles, qpos: np.ndarray) -> np.ndarray:
     """[T, F, P, 3] the same points in frames qpos [T, nq] from MuJoCo's C kinematics (host)."""
     model, data = ragdoll.model, mujoco.MjData(ragdoll.model)
-    chain = _chain_ids(model, soles)
+    chain = np.asarray(soles.tree.ids)
     body = np.asarray(soles.point_body)
     points = np.asarray(soles.points, np.float64)
     out = np.empty((len(qpos),) + points.shape)
@@ -179,16 +110,6 @@ def world_sole_points(ragdoll: Ragdoll, soles: Soles, qpos: np.ndarray) -> np.nd
         ids = chain[body]
         out[t] = data.xpos[ids] + quat.rotate(data.xquat[ids], points)
     return out
-
-
-def _chain_ids(model: mujoco.MjModel, soles: Soles) -> np.ndarray:
-    """MuJoCo body ids of `soles`' chain, recovered from the parents and the body offsets."""
-    ids = [1]
-    for b in range(1, len(soles.parents)):
-        parent = ids[soles.parents[b]]
-        kids = [k for k in range(model.nbody) if model.body_parentid[k] == parent and np.allclose(model.body_pos[k], soles.body_pos[b], atol=1e-6)]
-        ids.append(kids[0])
-    return np.asarray(ids)
 
 
 def planted_table(ragdoll: Ragdoll, soles: Soles, library) -> np.ndarray:

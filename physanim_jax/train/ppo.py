@@ -1,8 +1,13 @@
 """PPO as pure functions: `make_trainer(env, config, num_iterations) -> Trainer(init, iterate)`.
 
-`iterate` is one whole PPO iteration under one `jax.jit`: a `lax.scan` rollout of the batched,
-auto-resetting environment, GAE, then `num_epochs` x `num_minibatches`
-SGD steps as nested scans, then the normaliser update. The host loop (`loop.py`) only logs and checkpoints between calls.
+`iterate` is one whole PPO iteration as two jitted calls, dispatched back to back with no host
+work between them: `collect`, a `lax.scan` rollout of the batched, auto-resetting environment,
+then `update`: GAE, `num_epochs` x `num_minibatches` SGD steps as nested scans, and the
+normaliser update. Two programs, not one, because JAX writes no persistent-cache entry for a
+program with a host callback (the C engine's): the update has none, so with a compilation cache
+every later run of the same networks and batch loads it instead of compiling it (a tiny test
+iteration: 5 of its 14 s of compilation). The host loop (`loop.py`) only logs and checkpoints
+between iterations.
 
 Data parallel: the environment batch is sharded over every device (a 1-D mesh, axis "data");
 parameters, optimiser state and the normaliser are replicated. Under `jit`, XLA inserts the
@@ -54,13 +59,16 @@ class TrainState(struct.PyTreeNode):
 
 
 class Trainer(NamedTuple):
-    """init(key) -> TrainState; iterate(TrainState) -> (TrainState, metrics: dict of scalars);
-    collect(TrainState): the rollout `iterate` starts with, alone (for profiling:
-    `benchmarks/train_profile.py`). All jitted; `iterate` donates its input."""
+    """init(key) -> TrainState; iterate(TrainState) -> (TrainState, metrics: dict of scalars),
+    which is update(state, collect(state)); collect(TrainState) -> rollout: the iteration's
+    rollout ((env states, episode tallies) after it, its transitions [T, B]); update(TrainState,
+    rollout) -> (TrainState, metrics): the learning from it. init, collect and update are jitted;
+    `iterate` and `update` donate the state."""
 
     init: Callable[[jax.Array], TrainState]
     iterate: Callable[[TrainState], tuple[TrainState, dict]]
     collect: Callable[[TrainState], tuple]
+    update: Callable[[TrainState, tuple], tuple[TrainState, dict]]
     networks: nets.Networks
     mesh: Mesh
 
@@ -207,10 +215,10 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
         k_roll = jax.random.split(ts.key, 3)[1]
         return rollout(ts, k_roll, None if sampler is None else sampler.weights(ts.start_stats))
 
-    def iterate(ts: TrainState):
+    def update(ts: TrainState, collected: tuple):
         key, _, k_sgd = jax.random.split(ts.key, 3)
         start_weights = None if sampler is None else sampler.weights(ts.start_stats)
-        (env_state, ep_ret, ep_len), tr = collect(ts)
+        (env_state, ep_ret, ep_len), tr = collected
         # The update trains the policy that collected the rollout, normaliser included; the
         # rollout's statistics are merged only afterwards, so a moving normaliser never shows
         # up as a policy step (KL, clip fraction) nor trips the adaptive step size.
@@ -243,10 +251,18 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     abstract = jax.eval_shape(init_state, jax.random.key(0))
     shardings = state_shardings(abstract, mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
+    # The rollout as `collect` leaves it: env states and tallies as in the TrainState, every
+    # transition [T, B, ...] split along B.
+    steps = NamedSharding(mesh, PartitionSpec(None, "data"))
+    transitions = jax.eval_shape(collect, abstract)[1]
+    rollout_shardings = ((shardings.env_state, shardings.episode_return, shardings.episode_length), jax.tree.map(lambda _: steps, transitions))
+    collect_jit = jax.jit(collect, in_shardings=(shardings,), out_shardings=rollout_shardings)
+    update_jit = jax.jit(update, in_shardings=(shardings, rollout_shardings), out_shardings=(shardings, replicated), donate_argnums=0)
     return Trainer(
         init=jax.jit(init_state, out_shardings=shardings),
-        iterate=jax.jit(iterate, in_shardings=(shardings,), out_shardings=(shardings, replicated), donate_argnums=0),
-        collect=jax.jit(collect, in_shardings=(shardings,)),
+        iterate=lambda ts: update_jit(ts, collect_jit(ts)),
+        collect=collect_jit,
+        update=update_jit,
         networks=networks,
         mesh=mesh,
     )

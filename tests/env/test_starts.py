@@ -1,6 +1,8 @@
 """Failure-weighted starts (`EnvConfig.failure_starts`): the sampler's weights follow recorded
 failures, its draws land in the weighted bins, and the env starts episodes from them."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,9 +68,11 @@ def test_draws_and_resets_start_in_the_weighted_bin(env):
     np.testing.assert_allclose(np.asarray(states.physics.qpos), np.asarray(env.library.qpos[0, np.asarray(states.reference.frame)]), atol=1e-6)
 
 
-def test_failure_starts_are_clip_playbacks_alone(cmu_character):
-    """On by default; a controller whose poses are no clip frames (a blend: here clip playback
-    with its table lookup taken away) starts as its own reset says."""
+def test_failure_starts_are_clip_playbacks_alone_unless_steered(cmu_character):
+    """On by default for clip playback; a controller whose poses are no clip frames (a blend:
+    here clip playback with its table lookup taken away, and motion matching) starts as its own
+    reset says, unless `steered`: then its steps are binned by the frame it plays and its resets
+    start in the weighted bin through its own `start`."""
     from physanim_jax.kinematic import make_clip_playback
 
     assert EnvConfig().failure_starts.enabled and EnvConfig(kinematic="motion_matching").failure_starts.enabled
@@ -76,5 +80,18 @@ def test_failure_starts_are_clip_playbacks_alone(cmu_character):
     assert DReConEnv(*cmu_character, config).start_sampler is not None
     blending = DReConEnv(*cmu_character, config, controller=lambda lib: make_clip_playback(lib)._replace(clip_frame=None))
     assert blending.start_sampler is None
+    assert DReConEnv(*cmu_character, dataclasses.replace(config, kinematic="motion_matching")).start_sampler is None
+    steered = dataclasses.replace(config, kinematic="motion_matching", failure_starts=FailureStartConfig(steered=True))
+    matching = DReConEnv(*cmu_character, steered)
+    sampler = matching.start_sampler
+    assert sampler is not None and sampler.shape == DReConEnv(*cmu_character, config).start_sampler.shape
+    hard = sampler.size - 2  # a bin of the mirrored clip
+    weights = jnp.zeros(sampler.size).at[hard].set(1.0)
+    states = jax.jit(jax.vmap(matching.reset, in_axes=(0, None)))(jax.random.split(jax.random.key(1), 8), weights)
+    frames = np.asarray(states.reference.playback.frame)
+    clip, k = divmod(hard, sampler.shape[1])
+    assert np.all(np.asarray(states.reference.playback.clip) == clip)
+    assert np.all(frames // sampler.bin_frames == k) and len(set(frames.tolist())) > 1
+    assert np.asarray(jax.vmap(matching.start_bin)(states)).tolist() == [hard] * 8
     with pytest.raises(ValueError, match="uniform_share"):
         FailureStartConfig(uniform_share=1.5)

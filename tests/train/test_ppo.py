@@ -64,11 +64,12 @@ def test_same_seed_same_parameters(point_trainer):
 
 
 def test_iterate_compiles_once(point_trainer):
+    """An iteration is two programs (the rollout, the update), each compiled once."""
     state = point_trainer.init(jax.random.key(0))
     state, _ = point_trainer.iterate(state)
-    size = point_trainer.iterate._cache_size()
+    sizes = point_trainer.collect._cache_size(), point_trainer.update._cache_size()
     state, _ = point_trainer.iterate(state)
-    assert point_trainer.iterate._cache_size() == size == 1
+    assert (point_trainer.collect._cache_size(), point_trainer.update._cache_size()) == sizes == (1, 1)
 
 
 def test_iterate_donates_its_input(point_trainer):
