@@ -12,7 +12,9 @@ under its random input; "env" is `Batched(AutoReset(DReConEnv)).step`, whose ref
 come from a table for playback and from the pose's kinematics otherwise. Each is measured twice:
 as the package runs it (a search only for the rows due one, a reset only for the rows that
 ended: `batching.where_due`) and with every row doing both every step, as a plain `vmap` would
-(a `cond` under vmap becomes a select), which is how the package ran before. The env steps take
+(a `cond` under vmap becomes a select), which is how the package ran before. The steered
+controllers also run a third time with their reference pose's kinematics through the physics
+backend ("engine kin", `EngineKinematicsEnv`), as before `ragdoll.kinematics` replaced it. The env steps take
 zero actions, so episodes end sooner than in training (resets are more frequent).
 """
 
@@ -26,11 +28,23 @@ from env_throughput import timed
 
 from physanim_jax.assets import DEEPMIMIC_HUMANOID, LOCOMOTION_CLIPS, deepmimic_motion
 from physanim_jax.env import AutoReset, Batched, DReConEnv, EnvConfig
+from physanim_jax.env.features import features
 from physanim_jax.kinematic import CONTROLLERS
 from physanim_jax.kinematic.config import MatchingConfig
 from physanim_jax.kinematic.motion_matching import build_database, matching_reset, query, search
 from physanim_jax.ragdoll import build_ragdoll
 from physanim_jax.rig import load
+
+
+class EngineKinematicsEnv(DReConEnv):
+    """The env as it was before `ragdoll.kinematics`: a blending controller's reference pose
+    measured by the physics backend (for the C engine, a second batched callback per step)."""
+
+    def reference_features(self, controller, pose=None):
+        if self.controller.clip_frame is not None:
+            return super().reference_features(controller, pose)
+        qpos, qvel = self.controller.pose(controller) if pose is None else pose
+        return features(self.tables, self.physics.kinematics(self.physics.init(qpos, qvel)))
 
 
 def main() -> None:
@@ -65,12 +79,17 @@ def main() -> None:
     print("gathered: only the rows that ended reset and only the due rows search (`batching.where_due`, the default);")
     print("every row: every row resets and searches every step, then a select (`reset_share` and `batch_search_share` 1)")
     print(f"{'controller':>16s} {'variant':>10s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile env s':>14s}")
+    print("engine kin: gathered, with the reference pose's kinematics through the physics backend (how it ran before `ragdoll.kinematics`)")
     base = {}
     for kind in CONTROLLERS:
-        for variant, share in (("gathered", None), ("every row", 1.0)):
-            env = envs[kind] if share is None else DReConEnv(
-                ragdoll, motions, EnvConfig(physics=args.physics, kinematic=kind, matching=MatchingConfig(batch_search_share=share))
-            )
+        variants = (("gathered", None), ("every row", 1.0)) + ((("engine kin", None),) if kind != "playback" else ())
+        for variant, share in variants:
+            if variant == "engine kin":
+                env = EngineKinematicsEnv(ragdoll, motions, EnvConfig(physics=args.physics, kinematic=kind))
+            else:
+                env = envs[kind] if share is None else DReConEnv(
+                    ragdoll, motions, EnvConfig(physics=args.physics, kinematic=kind, matching=MatchingConfig(batch_search_share=share))
+                )
             controller = env.controller
             refs = jax.vmap(controller.reset)(jax.random.split(jax.random.key(1), n))
 
@@ -89,8 +108,9 @@ def main() -> None:
 
             compile_full, t_full = timed(full, env_states, actions)
             rate = n * steps / t_full
-            base.setdefault(variant, rate)
-            print(f"{kind:>16s} {variant:>10s} {n * steps / t_kin:19,.0f} {rate:12,.0f} {rate / base[variant]:15.2f} {compile_full:14.1f}", flush=True)
+            base.setdefault("every row" if variant == "every row" else "gathered", rate)
+            ratio = rate / base["every row" if variant == "every row" else "gathered"]
+            print(f"{kind:>16s} {variant:>10s} {n * steps / t_kin:19,.0f} {rate:12,.0f} {ratio:15.2f} {compile_full:14.1f}", flush=True)
 
 
 if __name__ == "__main__":
