@@ -21,9 +21,12 @@ zero actions, so episodes end sooner than in training (resets are more frequent)
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from env_throughput import timed
 
 from physanim_jax.assets import DEEPMIMIC_HUMANOID, LOCOMOTION_CLIPS, deepmimic_motion
@@ -75,6 +78,31 @@ def main() -> None:
     _, t = timed(searches, states)
     rows = db.features.shape[0] * db.features.shape[1]
     print(f"motion-matching search: {n / t:,.0f} queries/s ({rows} database rows x {db.features.shape[2]} features, {1e3 * t:.2f} ms per {n}-env search)")
+
+    # The reference pose's measurement alone, JAX against the engine, in alternating rounds
+    # (this machine's speed drifts by more than the difference between whole env steps).
+    sm = envs["state_machine"]
+    qpos = jnp.asarray(np.resize(sm.library.qpos[0], (steps * n, sm.model.nq)).reshape(steps, n, -1), jnp.float32)
+    qvel = jnp.asarray(np.resize(sm.library.qvel[0], (steps * n, sm.model.nv)).reshape(steps, n, -1), jnp.float32)
+    measures = {"jax": sm.reference_features, "engine": EngineKinematicsEnv.reference_features.__get__(sm)}
+    runs = {
+        k: jax.jit(lambda q, v, f=f: jax.lax.scan(lambda c, x: (c, jax.vmap(lambda a, b: f(None, (a, b)).com)(*x)), 0.0, (q, v))[1])
+        for k, f in measures.items()
+    }
+    rounds = {k: [] for k in runs}
+    for k, f in runs.items():
+        jax.block_until_ready(f(qpos, qvel))
+    for _ in range(15):
+        for k, f in runs.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(qpos, qvel))
+            rounds[k].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in rounds.items()}
+    print(
+        f"reference kinematics ({n} poses x {steps} steps, 15 alternating rounds, medians): JAX {1e3 * med['jax'] / steps:.2f} ms per step, "
+        f"engine {1e3 * med['engine'] / steps:.2f} ms ({med['engine'] / med['jax']:.1f}x)",
+        flush=True,
+    )
 
     print("gathered: only the rows that ended reset and only the due rows search (`batching.where_due`, the default);")
     print("every row: every row resets and searches every step, then a select (`reset_share` and `batch_search_share` 1)")
