@@ -149,7 +149,7 @@ class DReConEnv:
         if self.controller.clip_frame is not None:
             return reference_features(self.reference, self.controller.clip_frame(controller))
         qpos, qvel = self.controller.pose(controller) if pose is None else pose
-        body = kinematics.kinematics(self.tree, self.model.nbody, qpos, qvel)
+        body = kinematics.kinematics(self.tree, qpos, qvel)
         return features(self.tables, Kinematics(qpos, qvel, *body))
 
     def _observe_state(self, sim: Features, ref: Features, controller: Any, action: jax.Array) -> jax.Array:

@@ -2,7 +2,7 @@
 
 Every quaternion here is (w, x, y, z), MuJoCo's order, and broadcasts over leading
 axes. Formats with another order (USD's numpy view, glTF, scipy) are converted at the
-importer boundary, never in between. `mul`, `conj`, `rotate`, `yaw`, `exp` and `log` also
+importer boundary, never in between. `mul`, `conj`, `rotate`, `to_matrix`, `yaw`, `exp` and `log` also
 take JAX arrays (and tracers), so device code uses the same functions.
 """
 
@@ -87,13 +87,14 @@ def from_euler(angles_deg: np.ndarray, order: str) -> np.ndarray:
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices [..., 3, 3] acting on column vectors."""
-    w, x, y, z = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
-    return np.stack(
+    """Rotation matrices [..., 3, 3] acting on column vectors (JAX arrays too)."""
+    xp, (q,) = _xp(q)
+    w, x, y, z = xp.moveaxis(q, -1, 0)
+    return xp.stack(
         [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+            xp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            xp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            xp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
         ],
         axis=-2,
     )

@@ -20,6 +20,8 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from physanim_jax.geometry import quat
+
 
 class Tree(struct.PyTreeNode):
     """Bodies in MuJoCo's order (parents first) and how each hangs from its parent.
@@ -101,26 +103,15 @@ def _rotations(axes: jax.Array, angles: jax.Array) -> jax.Array:
     return jnp.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
-def quat_matrix(q: jax.Array) -> jax.Array:
-    """[..., 3, 3] rotation matrices of unit (w, x, y, z) quaternions [..., 4]."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    rows = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-    return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
-
-
 def frames(tree: Tree, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
     """([B, 3], [B, 3, 3]) each tree body's world position and rotation at `qpos` [nq]."""
     angles = jnp.where(tree.hinge_adr >= 0, qpos[jnp.maximum(tree.hinge_adr, 0)], 0.0)
     hinge = _rotations(tree.hinge_axis, angles)  # [B, H, 3, 3]
-    fixed = quat_matrix(tree.body_quat)  # [B, 3, 3]
+    fixed = quat.to_matrix(tree.body_quat)  # [B, 3, 3]
     positions, rotations = [], []
     for b, parent in enumerate(tree.parents):
         if parent < 0:  # a free joint places its body in the world directly
-            pos, rot = qpos[:3], quat_matrix(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))
+            pos, rot = qpos[:3], quat.to_matrix(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))
         else:
             pos = positions[parent] + rotations[parent] @ tree.body_pos[b]
             rot = rotations[parent] @ fixed[b]
@@ -136,22 +127,20 @@ def frames(tree: Tree, qpos: jax.Array) -> tuple[jax.Array, jax.Array]:
 def _qpos_rate(tree: Tree, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
     """d qpos / dt [nq] for velocity `qvel` [nv]: the free joint's linear velocity is world, its
     angular velocity in the root's frame (dq/dt = q (0, w) / 2); a hinge's rate is its qvel."""
-    w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
-    a, b, c = qvel[3], qvel[4], qvel[5]
-    dq = 0.5 * jnp.stack([-x * a - y * b - z * c, w * a + y * c - z * b, w * b + z * a - x * c, w * c + x * b - y * a])
+    dq = 0.5 * quat.mul(qpos[3:7], jnp.concatenate([jnp.zeros(1, qvel.dtype), qvel[3:6]]))
     rate = jnp.zeros_like(qpos).at[:3].set(qvel[:3]).at[3:7].set(dq)
     adr, dof = jnp.ravel(tree.hinge_adr), jnp.ravel(tree.hinge_dof)
     # Padding slots write past the end, which drops them.
     return rate.at[jnp.where(adr >= 0, adr, qpos.shape[0])].set(qvel[jnp.maximum(dof, 0)], mode="drop")
 
 
-def kinematics(tree: Tree, nbody: int, qpos: jax.Array, qvel: jax.Array) -> tuple[jax.Array, ...]:
+def kinematics(tree: Tree, qpos: jax.Array, qvel: jax.Array) -> tuple[jax.Array, ...]:
     """(xpos, xmat, xipos, cvel, subtree_com), [nbody, ...] each in MuJoCo's meanings, of a tree
-    made of every body (`make_tree(model)`; `nbody` = model.nbody, body 0 the world at rest):
+    made of every body (`make_tree(model)`; body 0 the world at rest):
     cvel is each body's (angular, linear) velocity at the point subtree_com[1], the whole
     ragdoll's centre of mass. Velocities are the positions' and rotations' time derivatives
     (`jax.jvp` along qvel), so they are exactly those of the same motion."""
-    if tree.ids != tuple(range(1, nbody)):
+    if tree.ids != tuple(range(1, len(tree.ids) + 1)):
         raise ValueError("kinematics needs the tree of every body (make_tree(model))")
     (pos, rot), (vel, rot_rate) = jax.jvp(lambda q: frames(tree, q), (qpos,), (_qpos_rate(tree, qpos, qvel),))
     spin = rot_rate @ jnp.swapaxes(rot, -1, -2)  # [w]x = dR/dt R^T

@@ -26,7 +26,7 @@ def _mujoco(model, qpos, qvel):
 def test_kinematics_match_mujoco(character, rng):
     model = character.ragdoll.model
     tree = make_tree(model)
-    ours = jax.jit(jax.vmap(lambda q, v: kinematics(tree, model.nbody, q, v)))
+    ours = jax.jit(jax.vmap(lambda q, v: kinematics(tree, q, v)))
     qpos = np.tile(model.qpos0, (12, 1))
     qpos[:, :3] = rng.normal(size=(12, 3))
     quats = rng.normal(size=(12, 4))
