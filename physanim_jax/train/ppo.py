@@ -252,10 +252,9 @@ def make_trainer(env: Env, config: PPOConfig, num_iterations: int) -> Trainer:
     shardings = state_shardings(abstract, mesh)
     replicated = NamedSharding(mesh, PartitionSpec())
     # The rollout as `collect` leaves it: env states and tallies as in the TrainState, every
-    # transition [T, B, ...] split along B.
+    # transition [T, B, ...] split along B (one sharding for the whole subtree: a prefix).
     steps = NamedSharding(mesh, PartitionSpec(None, "data"))
-    transitions = jax.eval_shape(collect, abstract)[1]
-    rollout_shardings = ((shardings.env_state, shardings.episode_return, shardings.episode_length), jax.tree.map(lambda _: steps, transitions))
+    rollout_shardings = ((shardings.env_state, shardings.episode_return, shardings.episode_length), steps)
     collect_jit = jax.jit(collect, in_shardings=(shardings,), out_shardings=rollout_shardings)
     update_jit = jax.jit(update, in_shardings=(shardings, rollout_shardings), out_shardings=(shardings, replicated), donate_argnums=0)
     return Trainer(
