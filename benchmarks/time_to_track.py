@@ -32,6 +32,7 @@ from physanim_jax.train.config import TrainConfig, from_dict, to_dict
 from physanim_jax.train.evaluate import (
     EvalConfig,
     flat_metrics,
+    format_failures,
     format_table,
     make_tracking_evaluator,
     parse_pushes,
@@ -134,6 +135,8 @@ def main() -> None:
     print(f"\nenv steps/s over the run, setup and compilation included: {(result.env_steps - resumed_at) / (60.0 * minutes):,.0f}")
     print("\nzero action:\n" + format_table(zero))
     print(f"\ntrained ({minutes:.1f} min, {result.env_steps:,} env steps):\n" + format_table(final))
+    if failures := format_failures(final):
+        print(failures)
     out = Path(args.run) / "time_to_track.json"
     out.write_text(json.dumps({"config": to_dict(config), "rows": rows, "zero": zero, "final": final}, indent=1) + "\n")
     print(f"\nWrote {out}")

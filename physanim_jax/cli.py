@@ -168,7 +168,7 @@ def _view(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from physanim_jax import api
     from physanim_jax.io import atomic_write_text, refuse_existing, strict_json
-    from physanim_jax.train.evaluate import format_table, parse_pushes
+    from physanim_jax.train.evaluate import format_failures, format_table, parse_pushes
     from physanim_jax.train.metrics import EngineLog
 
     refuse_existing([args.out], args.force)
@@ -181,6 +181,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             joystick=args.joystick, policy=args.policy, step=args.step, seed=args.seed,
         )
     print(format_table(result["clips"]))
+    if failures := format_failures(result["clips"]):
+        print(failures)
     if engine.count:
         print(f"{engine.count} MuJoCo warning(s) in {engine.path}")
     atomic_write_text(args.out, strict_json(result, indent=1) + "\n")  # an undefined figure is null

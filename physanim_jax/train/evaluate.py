@@ -151,8 +151,9 @@ def start_states(library: ClipLibrary, starts: int) -> PlaybackState:
 def tracking_errors(env, state) -> dict:
     """Per-frame errors of one env state (unbatched), world frame: mean body-origin distance (m),
     mean absolute hinge-angle difference (rad), horizontal root distance (m), absolute heading
-    difference (rad); for a controller with inputs also the horizontal COM velocities [2] of
-    both characters and the controller's desired velocity [2] (m/s, world), which `summarise`
+    difference (rad), the simulated head's offset from the reference's [3] (m); for a controller
+    with inputs also the horizontal COM velocities [2] of both characters, the controller's
+    desired velocity [2] (m/s, world) and the reference's heading (rad), which `summarise`
     compares."""
     sim = features(env.tables, env.physics.kinematics(state.physics))
     q_ref, v_ref = env.controller.pose(state.reference)
@@ -163,9 +164,15 @@ def tracking_errors(env, state) -> dict:
         "joint": jnp.mean(jnp.abs(q_sim[env.qpos_adr] - q_ref[env.qpos_adr])),
         "root": jnp.linalg.norm(sim.body_pos[0, :2] - ref.body_pos[0, :2]),
         "facing": jnp.abs(planar.wrap(sim.heading - ref.heading)),
+        "head_offset": sim.body_pos[env.tables.head] - ref.body_pos[env.tables.head],
     }
     if env.controller.inputs:
-        out |= {"sim_velocity": sim.com_vel[:2], "ref_velocity": ref.com_vel[:2], "desired_velocity": env.controller.desired_velocity(state.reference)}
+        out |= {
+            "sim_velocity": sim.com_vel[:2],
+            "ref_velocity": ref.com_vel[:2],
+            "desired_velocity": env.controller.desired_velocity(state.reference),
+            "ref_heading": ref.heading,
+        }
     return out
 
 
@@ -297,6 +304,7 @@ def summarise(
             "push_survival": None,
             "pushes": None,
             "command": None,
+            "failures": failure_context({k: v[:, cols] for k, v in frames.items() if k in FAILURE_KEYS}, dt),
         }
         if pushed:
             baseline = per_episode("position", 1.0)
@@ -309,6 +317,73 @@ def summarise(
             row["command"] = command_errors({k: frames[k][:, cols] for k in COMMAND_KEYS}, a, round(COMMAND_WINDOW_SECONDS / dt))
         out[name] = row
     return out
+
+
+FAILURE_WINDOW_SECONDS = 1.0
+"""How far back from a failure `failure_context` looks for a command change and the reference's turning."""
+COMMAND_CHANGE_M_S = 0.3
+"""A step whose desired velocity moves by more than this (m/s, a vector difference: a change of
+direction by 20 degrees at 0.9 m/s, or of speed) is a command change."""
+FAILURE_KEYS = ("alive", "failed", "head_offset", "desired_velocity", "ref_heading")
+
+
+def failure_context(frames: dict, dt: float) -> dict:
+    """Where the unpushed episodes of `frames` ([T, E] arrays as `make_tracking_rollout` returns
+    them) failed (host side): {"failed": episodes, "head_drop_cm", "head_beside_cm": means at
+    the failing frame of how far the simulated head was below and, horizontally, beside the
+    reference's (a fall against an upright character off the reference's path)}; for a
+    controller with inputs also "after_command_change" (share of failures within
+    `FAILURE_WINDOW_SECONDS` after a command change, `COMMAND_CHANGE_M_S`) beside
+    "after_command_change_frames" (the share of all surviving frames that are: the base rate),
+    and "reference_turn_deg_s" (the reference's mean |yaw rate| over that window before each
+    failure) beside "reference_turn_deg_s_frames" (over all surviving frames). Means are None
+    without failures."""
+    failed, alive = frames["failed"] > 0, frames["alive"] > 0
+    episodes = np.flatnonzero(failed.any(0))
+    at = failed[:, episodes].argmax(0)
+    offset = frames["head_offset"][at, episodes]
+    mean = lambda x: float(np.mean(x)) if len(x) else None
+    out = {"failed": int(len(episodes)), "head_drop_cm": mean(-100.0 * offset[:, 2]), "head_beside_cm": mean(100.0 * np.linalg.norm(offset[:, :2], axis=-1))}
+    if "desired_velocity" not in frames:
+        return out
+    window = max(int(round(FAILURE_WINDOW_SECONDS / dt)), 1)
+    desired = frames["desired_velocity"]
+    change = np.zeros(alive.shape, bool)
+    change[1:] = np.linalg.norm(np.diff(desired, axis=0), axis=-1) > COMMAND_CHANGE_M_S
+    counts = np.cumsum(change, axis=0)
+    earlier = np.zeros_like(counts)
+    earlier[window:] = counts[:-window]
+    recent = counts > earlier
+    turn = np.zeros(alive.shape)
+    turn[1:] = np.degrees(np.abs(planar.wrap(np.diff(frames["ref_heading"], axis=0)))) / dt
+    before = [turn[max(t - window + 1, 0) : t + 1, e].mean() for t, e in zip(at, episodes)]
+    out |= {
+        "after_command_change": mean(recent[at, episodes]),
+        "after_command_change_frames": mean(recent[alive]),
+        "reference_turn_deg_s": mean(before),
+        "reference_turn_deg_s_frames": mean(turn[alive]),
+    }
+    return out
+
+
+def format_failures(clips: dict) -> str:
+    """One line on where the evaluation's unpushed episodes failed, pooled over clips
+    (`failure_context`), or "" when none did."""
+    rows = [r["failures"] for r in clips.values() if r.get("failures") and r["failures"]["failed"]]
+    n = sum(r["failed"] for r in rows)
+    if not n:
+        return ""
+    pooled = lambda key: sum(r["failed"] * r[key] for r in rows) / n
+    line = f"{n} failure(s): at the failing frame the head was {pooled('head_drop_cm'):.0f} cm below and {pooled('head_beside_cm'):.0f} cm beside the reference's"
+    if rows[0].get("after_command_change") is not None:
+        frames = np.mean([r["after_command_change_frames"] for r in rows])
+        turning = np.mean([r["reference_turn_deg_s_frames"] for r in rows])
+        line += (
+            f"; {100 * pooled('after_command_change'):.0f}% within {FAILURE_WINDOW_SECONDS:g} s of a command change"
+            f" ({100 * frames:.0f}% of frames are); the reference turned {pooled('reference_turn_deg_s'):.0f} deg/s"
+            f" in the {FAILURE_WINDOW_SECONDS:g} s before (all frames: {turning:.0f})"
+        )
+    return line
 
 
 COMMAND_KEYS = ("sim_velocity", "ref_velocity", "desired_velocity")
@@ -363,7 +438,8 @@ def make_tracking_evaluator(env, config: EvalConfig = EvalConfig(), step: Callab
     pushes (None without pushes, else per force of `push_newtons`, in order: newtons, survival
     of the same starts pushed, recovery_seconds, never_recovered and counted as `push_recovery`
     gives them), push_survival (the first force's survival; None without pushes), command
-    (`command_errors`, for a controller with inputs; else None). `joystick`: the controller's
+    (`command_errors`, for a controller with inputs; else None), failures (`failure_context`
+    of the unpushed episodes). `joystick`: the controller's
     input in every episode (None: its random input, seeded by `seed`). Means are over episodes
     of each episode's mean over the frames it survives; p95 over all those frames.
     Deterministic given `seed` (it draws the push directions and seeds the controllers)."""

@@ -36,8 +36,11 @@ def joystick(tmp_path_factory):
 def test_evaluate_reports_how_well_the_command_is_followed(run, joystick, tmp_path, capsys):
     out = tmp_path / "e.json"
     assert main(["evaluate", str(run), "--starts", "2", "--horizon", "2", "--joystick", str(joystick), "--out", str(out)]) == 0
-    assert "vel err m/s" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "vel err m/s" in printed
     clips = json.loads(out.read_text())["clips"]
+    failed = sum(row["failures"]["failed"] for row in clips.values())
+    assert ("failure(s): at the failing frame" in printed) == (failed > 0)
     assert set(clips) == {*CLIPS, *(f"{c}_mirror" for c in CLIPS)}  # rig.mirror
     for row in clips.values():
         for figure in ("velocity_error_m_s", "heading_error_deg"):
@@ -46,6 +49,11 @@ def test_evaluate_reports_how_well_the_command_is_followed(run, joystick, tmp_pa
         # on); the barely trained ragdoll falls sooner, so its figures may be NaN.
         assert math.isfinite(row["command"]["velocity_error_m_s"]["reference"]) and row["command"]["velocity_error_m_s"]["reference"] >= 0
         assert 0 <= row["command"]["heading_error_deg"]["reference"] <= 180
+        context = row["failures"]
+        assert set(context) == {"failed", "head_drop_cm", "head_beside_cm", "after_command_change", "after_command_change_frames", "reference_turn_deg_s", "reference_turn_deg_s_frames"}
+        assert 0 <= context["after_command_change_frames"] <= 1 and context["reference_turn_deg_s_frames"] >= 0
+        if context["failed"]:
+            assert 0 <= context["after_command_change"] <= 1 and context["head_beside_cm"] >= 0
 
 
 def test_a_wrong_joystick_file_is_one_line(run, tmp_path, capsys):

@@ -16,7 +16,9 @@ from training_runs import tiny_config
 from physanim_jax.cli import main
 from physanim_jax.train.evaluate import (
     EvalConfig,
+    failure_context,
     flat_metrics,
+    format_failures,
     format_table,
     make_tracking_evaluator,
     parse_pushes,
@@ -28,7 +30,7 @@ from physanim_jax.train.evaluate import (
 )
 from physanim_jax.train.policy import load_policy
 
-FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "facing_error_deg", "root_drift_cm", "push_survival", "pushes", "command"}
+FIGURES = {"starts", "survival", "seconds_survived", "position_error_cm", "joint_error_deg", "facing_error_deg", "root_drift_cm", "push_survival", "pushes", "command", "failures"}
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +112,44 @@ def test_recovery_time_counts_from_the_push_end_until_the_error_is_back():
     # Counted: episode 0 both pushes (0.4 s, 0 s), episode 1 the first (the second's window is
     # cut by the horizon: not counted), episode 2 the first (fell); its second came after the fall.
     assert out["counted"] == 4 and out["recovery_seconds"] == pytest.approx(0.2) and out["never_recovered"] == 0.5
+
+
+def test_failure_context_says_how_and_when_episodes_failed():
+    # dt 0.1 s (a 1 s window is 10 frames), 30 frames, three episodes: 0 falls at frame 20 with its
+    # head 40 cm low and 30 cm aside, 0.5 s after a command change at frame 15; 1 is off the path
+    # upright (head 0 cm low, 50 cm aside) at frame 25, 1 s after that change (outside the window);
+    # 2 survives. The reference turns at 10 deg/s, 50 deg/s from frame 18 in episode 0.
+    steps, dt = 30, 0.1
+    alive, failed = np.ones((steps, 3)), np.zeros((steps, 3))
+    failed[20, 0], alive[20:, 0] = 1.0, 0.0
+    failed[25, 1], alive[25:, 1] = 1.0, 0.0
+    offset = np.zeros((steps, 3, 3))
+    offset[20, 0] = [0.3, 0.0, -0.4]
+    offset[25, 1] = [0.0, 0.5, 0.0]
+    desired = np.zeros((steps, 3, 2))
+    desired[:, :, 0] = 1.0
+    desired[15:, :, :] = [0.0, 1.0]  # a 90 degree turn of the command at frame 15
+    rate = np.full((steps, 3), np.radians(10.0))
+    rate[18:, 0] = np.radians(50.0)
+    heading = np.cumsum(rate * dt, axis=0)
+    frames = {"alive": alive, "failed": failed, "head_offset": offset, "desired_velocity": desired, "ref_heading": heading}
+    out = failure_context(frames, dt)
+    assert out["failed"] == 2
+    assert out["head_drop_cm"] == pytest.approx(20.0) and out["head_beside_cm"] == pytest.approx(40.0)
+    assert out["after_command_change"] == 0.5
+    # Frames 15-24 are within 1 s of the change: 5 of episode 0's 20 surviving frames, 10 of 25, 10 of 30.
+    assert out["after_command_change_frames"] == pytest.approx(25 / 75)
+    # Episode 0's last 10 frames (11-20): 7 at 10 deg/s, 3 at 50; episode 1's: 10 deg/s.
+    assert out["reference_turn_deg_s"] == pytest.approx(((7 * 10 + 3 * 50) / 10 + 10) / 2)
+    assert out["reference_turn_deg_s_frames"] < out["reference_turn_deg_s"]
+    line = format_failures({"clip": {"failures": out}})
+    assert line.startswith("2 failure(s)") and "20 cm below and 40 cm beside" in line and "50% within 1 s of a command change" in line
+    # Without a command only the head's figures; without failures no line.
+    plain = failure_context({k: frames[k] for k in ("alive", "failed", "head_offset")}, dt)
+    assert set(plain) == {"failed", "head_drop_cm", "head_beside_cm"}
+    none = failure_context({"alive": np.ones((5, 2)), "failed": np.zeros((5, 2)), "head_offset": np.zeros((5, 2, 3))}, dt)
+    assert none == {"failed": 0, "head_drop_cm": None, "head_beside_cm": None}
+    assert format_failures({"clip": {"failures": none}}) == ""
 
 
 def test_zero_policy_baseline_and_bad_checkpoint(trained_run, tmp_path, capsys):
