@@ -2,7 +2,7 @@
 controller's step alone, and the full env step with each controller beside clip playback, on the
 same character, batch and physics backend, all measured in one run.
 
-  python benchmarks/kinematic_throughput.py [--envs 1024] [--steps 20] [--physics auto]
+  python benchmarks/kinematic_throughput.py [--envs 1024] [--steps 20] [--rounds 7] [--physics auto]
                                             [--rig RIG --motion CLIP ...]
 
 Default character: the DeepMimic humanoid and its locomotion set (walk, run, walker_walk_forward,
@@ -54,6 +54,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", type=int, default=1024)
     parser.add_argument("--steps", type=int, default=20, help="control steps per timed scan")
+    parser.add_argument("--rounds", type=int, default=7, help="timing rounds of the controller and env rows, each variant once per round")
     parser.add_argument("--physics", default="auto")
     parser.add_argument("--rig", default=str(DEEPMIMIC_HUMANOID))
     parser.add_argument("--motion", action="append", default=[])
@@ -106,9 +107,8 @@ def main() -> None:
 
     print("gathered: only the rows that ended reset and only the due rows search (`batching.where_due`, the default);")
     print("every row: every row resets and searches every step, then a select (`reset_share` and `batch_search_share` 1)")
-    print(f"{'controller':>16s} {'variant':>10s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile env s':>14s}")
     print("engine kin: gathered, with the reference pose's kinematics through the physics backend (how it ran before `ragdoll.kinematics`)")
-    base = {}
+    rows = []
     for kind in CONTROLLERS:
         variants = (("gathered", None), ("every row", 1.0)) + ((("engine kin", None),) if kind != "playback" else ())
         for variant, share in variants:
@@ -120,26 +120,34 @@ def main() -> None:
                 )
             controller = env.controller
             refs = jax.vmap(controller.reset)(jax.random.split(jax.random.key(1), n))
-
-            @jax.jit
-            def kinematic(refs, controller=controller):
-                return jax.lax.scan(lambda r, _: (jax.vmap(controller.step)(r), None), refs, None, length=steps)[0]
-
-            _, t_kin = timed(kinematic, refs)
+            kinematic = jax.jit(lambda refs, c=controller: jax.lax.scan(lambda r, _: (jax.vmap(c.step)(r), None), refs, None, length=steps)[0])
             batched = Batched(AutoReset(env) if share is None else AutoReset(env, reset_share=share))
             env_states = batched.reset(jax.random.key(0), n)
             actions = jnp.zeros((steps, n, env.action_size), jnp.float32)
-
-            @jax.jit
-            def full(states, actions, batched=batched):
-                return jax.lax.scan(lambda s, a: (batched.step(s, a), None), states, actions)[0].obs
-
-            compile_full, t_full = timed(full, env_states, actions)
-            rate = n * steps / t_full
-            base.setdefault("every row" if variant == "every row" else "gathered", rate)
-            ratio = rate / base["every row" if variant == "every row" else "gathered"]
-            print(f"{kind:>16s} {variant:>10s} {n * steps / t_kin:19,.0f} {rate:12,.0f} {ratio:15.2f} {compile_full:14.1f}", flush=True)
-
+            full = jax.jit(lambda states, actions, b=batched: jax.lax.scan(lambda s, a: (b.step(s, a), None), states, actions)[0].obs)
+            t0 = time.perf_counter()
+            jax.block_until_ready(kinematic(refs))
+            jax.block_until_ready(full(env_states, actions))
+            rows.append({"kind": kind, "variant": variant, "runs": ((kinematic, (refs,)), (full, (env_states, actions))), "compile": time.perf_counter() - t0})
+    # Every variant once per round, rounds repeated: this machine's speed drifts by more than the
+    # differences measured, so each ratio is taken within a round (then the median over rounds).
+    times = {(r["kind"], r["variant"]): [] for r in rows}
+    for _ in range(args.rounds):
+        for r in rows:
+            spent = []
+            for fn, fn_args in r["runs"]:
+                t0 = time.perf_counter()
+                jax.block_until_ready(fn(*fn_args))
+                spent.append(time.perf_counter() - t0)
+            times[r["kind"], r["variant"]].append(spent)
+    print(f"{args.rounds} rounds, each variant once per round; rates are medians over rounds, env / playback the median of each round's ratio")
+    print(f"{'controller':>16s} {'variant':>10s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile s':>10s}")
+    for r in rows:
+        t = np.asarray(times[r["kind"], r["variant"]])
+        base = np.asarray(times["playback", "every row" if r["variant"] == "every row" else "gathered"])
+        ratio = statistics.median(base[:, 1] / t[:, 1])
+        rate = lambda col: n * steps / statistics.median(t[:, col])
+        print(f"{r['kind']:>16s} {r['variant']:>10s} {rate(0):19,.0f} {rate(1):12,.0f} {ratio:15.2f} {r['compile']:10.1f}", flush=True)
 
 if __name__ == "__main__":
     main()

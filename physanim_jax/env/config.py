@@ -125,7 +125,7 @@ ENV_RANGES = {
     "physics_threads": COUNT_OR_ZERO,
     "episode_steps": COUNT,
     **dict.fromkeys(("residual_scale", "max_head_distance", "pushed_head_distance"), POSITIVE),
-    **dict.fromkeys(("push_slack_seconds", "reference_leash"), NON_NEGATIVE),
+    **dict.fromkeys(("push_slack_seconds", "command_slack_seconds", "reference_leash"), NON_NEGATIVE),
 }
 """The numbers each `EnvConfig` field takes (`checks.check_fields`; the sections check their own)."""
 
@@ -190,6 +190,12 @@ class EnvConfig:
     push_slack_seconds: float = 2.0
     """Seconds after a push ends during which `pushed_head_distance` applies, time to recover
     and walk back onto the reference; then `max_head_distance` holds again."""
+    command_slack_seconds: float = 0.0
+    """For the steered controllers: seconds after a joystick command change (the desired
+    velocity moving by more than `kinematic.joystick.COMMAND_CHANGE_M_S` in a step) during
+    which `pushed_head_distance` applies, as after a push: the reference turns onto the new
+    command faster than a simulated body can follow it step for step (see the README's
+    steering results). 0: off (every step `max_head_distance`)."""
     reference_leash: float = 0.1
     """The steered reference characters (the state machine, motion matching: their path is the
     joystick's, not a clip's) stay within this horizontal distance (m) of the simulated root:

@@ -33,6 +33,7 @@ from physanim_jax.env.starts import StartSampler
 from physanim_jax.env.termination import TERMINATIONS, any_flag
 from physanim_jax.kinematic.clips import ClipLibrary, KinematicController, PlaybackState, make_clip_library
 from physanim_jax.kinematic.controllers import make_controller, state_machine_of
+from physanim_jax.kinematic.joystick import command_changed
 from physanim_jax.ragdoll import kinematics
 from physanim_jax.ragdoll.builder import Ragdoll
 from physanim_jax.ragdoll.mapping import qpos_to_pose
@@ -43,9 +44,10 @@ class EnvState(State):
     """One environment's state: `base.State`'s fields, whose metrics are `reward/<term>`,
     `termination/<flag>` and `truncation/<flag>`, and physics: the backend's state (an
     `mjx.Data` for "mjx"); reference: the kinematic controller's state; action: the smoothed
-    action y [N_act]; step: control steps since the reset; since_push: control steps since an
-    external push last acted, at most the slack's length (`EnvConfig.push_slack_seconds`: the
-    head may stray to `pushed_head_distance` until it is reached); perturbation: training's
+    action y [N_act]; step: control steps since the reset; since_push: the slack clock,
+    control steps since an external push acted, at most `DReConEnv.slack_steps` (the head may
+    stray to `pushed_head_distance` until it is reached; a command change, with
+    `EnvConfig.command_slack_seconds`, sets it back too); perturbation: training's
     pushes and model factors (`perturbations.PerturbationState`; None when `config.perturbation`
     is off)."""
 
@@ -102,8 +104,14 @@ class DReConEnv:
         self.push_body = int(ragdoll.body_ids[push_body(ragdoll)])
         self.perturbations = Perturbations(config.perturbation, ragdoll, self.control_dt) if config.perturbation.enabled else None
         """Training's pushes and model randomisation (None: off)."""
-        self.slack_steps = int(round(config.push_slack_seconds / self.control_dt))
+        self.push_slack_steps = int(round(config.push_slack_seconds / self.control_dt))
         """Control steps after a push during which `config.pushed_head_distance` ends episodes."""
+        self.command_slack_steps = int(round(config.command_slack_seconds / self.control_dt)) if self.controller.inputs else 0
+        """The same after a command change of a steered controller (`config.command_slack_seconds`)."""
+        self.slack_steps = max(self.push_slack_steps, self.command_slack_steps)
+        """The slack clock's end (`EnvState.since_push`): a push sets it to this less
+        `push_slack_steps`, a command change to this less `command_slack_steps`, whichever
+        leaves the longer slack; a fresh episode starts at it (no slack)."""
         self.leash = config.reference_leash if self.controller.translate is not None else 0.0
         """How far (m) the reference may be from the simulated root (`EnvConfig.reference_leash`;
         0: never moved)."""
@@ -267,6 +275,11 @@ class DReConEnv:
         joystick, `controller.inputs` names them); None: its own random input."""
         controller = self.controller.step(state.reference, inputs)
         ref_qpos, ref_qvel = self.controller.pose(controller)
+        since_push = jnp.minimum(state.since_push + 1, self.slack_steps)
+        if self.command_slack_steps:
+            desired = self.controller.desired_velocity
+            changed = command_changed(desired(state.reference), desired(controller))
+            since_push = jnp.where(changed, jnp.minimum(since_push, self.slack_steps - self.command_slack_steps), since_push)
         y, _, ctrl = self.servo_controls(state.action, action, ref_qpos, ref_qvel)
         perturbation, scales = state.perturbation, None
         if push is not None:
@@ -277,7 +290,7 @@ class DReConEnv:
             xfrc = None
         physics, kin = self.physics.step(state.physics, ctrl, xfrc, scales)
         pushed = jnp.bool_(False) if xfrc is None else jnp.any(xfrc != 0.0)
-        since_push = jnp.where(pushed, 0, jnp.minimum(state.since_push + 1, self.slack_steps))
+        since_push = jnp.where(pushed, jnp.minimum(since_push, self.slack_steps - self.push_slack_steps), since_push)
         # Diverged in this step (the engine's own criterion, which a bad state handed in trips
         # too): the new state is garbage, whatever it looks like.
         finite = ~self.physics.diverged(physics)

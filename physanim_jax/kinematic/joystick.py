@@ -98,6 +98,18 @@ def decay(x: jax.Array, v: jax.Array, halflife: float, t: float) -> tuple[jax.Ar
     return e * (x + j1 * t), e * (v - j1 * y * t)
 
 
+COMMAND_CHANGE_M_S = 0.3
+"""A step whose desired velocity moves by more than this (m/s, a vector difference: a turn of
+the command by 20 degrees at 0.9 m/s, or a change of speed) is a command change (the env's
+`EnvConfig.command_slack_seconds`, evaluation's `failure_context`)."""
+
+
+def command_changed(before: jax.Array, after: jax.Array) -> jax.Array:
+    """Whether the desired velocity [..., 2] (m/s) moved from `before` to `after` by more than
+    `COMMAND_CHANGE_M_S`."""
+    return jnp.linalg.norm(after - before, axis=-1) > COMMAND_CHANGE_M_S
+
+
 def fade(x: jax.Array, v: jax.Array, halflife: float, t: float) -> tuple[jax.Array, jax.Array]:
     """Offsets (x, v) after `t` seconds of a velocity fading exponentially with `halflife`: the
     distance it covers is added to x and kept (no spring pulls x back)."""

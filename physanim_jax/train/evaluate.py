@@ -29,7 +29,7 @@ from physanim_jax.env.features import features
 from physanim_jax.env.wrappers import Batched
 from physanim_jax.geometry import planar
 from physanim_jax.kinematic.clips import ClipLibrary, PlaybackState
-from physanim_jax.kinematic.joystick import JoystickScript
+from physanim_jax.kinematic.joystick import JoystickScript, command_changed
 from physanim_jax.train.unroll import unroll
 
 
@@ -321,9 +321,6 @@ def summarise(
 
 FAILURE_WINDOW_SECONDS = 1.0
 """How far back from a failure `failure_context` looks for a command change and the reference's turning."""
-COMMAND_CHANGE_M_S = 0.3
-"""A step whose desired velocity moves by more than this (m/s, a vector difference: a change of
-direction by 20 degrees at 0.9 m/s, or of speed) is a command change."""
 FAILURE_KEYS = ("alive", "failed", "head_offset", "desired_velocity", "ref_heading")
 
 
@@ -333,7 +330,7 @@ def failure_context(frames: dict, dt: float) -> dict:
     the failing frame of how far the simulated head was below and, horizontally, beside the
     reference's (a fall against an upright character off the reference's path)}; for a
     controller with inputs also "after_command_change" (share of failures within
-    `FAILURE_WINDOW_SECONDS` after a command change, `COMMAND_CHANGE_M_S`) beside
+    `FAILURE_WINDOW_SECONDS` after a command change, `joystick.command_changed`) beside
     "after_command_change_frames" (the share of all surviving frames that are: the base rate),
     and "reference_turn_deg_s" (the reference's mean |yaw rate| over that window before each
     failure) beside "reference_turn_deg_s_frames" (over all surviving frames). Means are None
@@ -349,7 +346,7 @@ def failure_context(frames: dict, dt: float) -> dict:
     window = max(int(round(FAILURE_WINDOW_SECONDS / dt)), 1)
     desired = frames["desired_velocity"]
     change = np.zeros(alive.shape, bool)
-    change[1:] = np.linalg.norm(np.diff(desired, axis=0), axis=-1) > COMMAND_CHANGE_M_S
+    change[1:] = np.asarray(command_changed(desired[:-1], desired[1:]))
     counts = np.cumsum(change, axis=0)
     earlier = np.zeros_like(counts)
     earlier[window:] = counts[:-window]
