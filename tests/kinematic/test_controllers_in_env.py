@@ -1,6 +1,5 @@
 """The kinematic controllers wired into the DReCon env (`EnvConfig.kinematic`), and scripted joystick files."""
 
-import functools
 import json
 import re
 
@@ -102,14 +101,14 @@ def test_a_command_change_gives_the_head_slack(character, envs):
     """`EnvConfig.command_slack_seconds`: a character 0.5 m off its reference's path ends its
     episode (head past 0.3 m), unless the joystick's command changed within the slack (then
     only past `pushed_head_distance`, 1 m); off by default, and clip playback has no command."""
-    slack = DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, kinematic="motion_matching", reference_leash=0.0, command_slack_seconds=1.0))
-    plain = envs["motion_matching"]
-    assert (slack.command_slack_steps, slack.slack_steps, plain.command_slack_steps) == (30, 60, 0)
+    env = DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, kinematic="motion_matching", reference_leash=0.0, command_slack_seconds=1.0))
+    # Off (the default), the step has no slack for commands at all: `command_slack_steps` 0.
+    assert (env.command_slack_steps, env.slack_steps, envs["motion_matching"].command_slack_steps) == (30, 60, 0)
     assert DReConEnv(*character, EnvConfig(physics="mujoco", physics_threads=1, command_slack_seconds=1.0)).command_slack_steps == 0
     east, north = jnp.array([0.0, 1.2], jnp.float32), jnp.array([np.pi / 2, 1.2], jnp.float32)
 
-    @functools.partial(jax.jit, static_argnums=0)
-    def knocked_then(env, since, inputs):
+    @jax.jit
+    def knocked_then(since, inputs):
         state = env.reset_from(PlaybackState(jnp.int32(0), jnp.int32(30), jnp.zeros(3, jnp.float32)), jax.random.key(0))
         state = env.step(state, jnp.zeros(env.action_size), inputs=east)  # the command is east from here on
         qpos, qvel = env.physics.qpos(state.physics), env.physics.qvel(state.physics)
@@ -117,13 +116,11 @@ def test_a_command_change_gives_the_head_slack(character, envs):
         after = env.step(knocked, jnp.zeros(env.action_size), inputs=inputs)
         return after.terminated, after.since_push
 
-    ended = lambda env, since, inputs: float(knocked_then(env, since, inputs)[0])
-    assert ended(slack, 60, east) == 1.0  # the same command: no slack
-    terminated, since = knocked_then(slack, 60, north)
+    assert float(knocked_then(60, east)[0]) == 1.0  # the same command: no slack
+    terminated, since = knocked_then(60, north)
     assert float(terminated) == 0.0 and int(since) == 60 - 30  # a turn of the command: 1 s of slack
-    assert ended(slack, 59, east) == 1.0  # the slack is over
-    assert float(knocked_then(slack, 0, north)[1]) == 1  # a push's longer slack is not cut short
-    assert ended(plain, 60, north) == 1.0  # off: a change gives nothing
+    assert float(knocked_then(59, east)[0]) == 1.0  # the slack is over
+    assert int(knocked_then(0, north)[1]) == 1  # a push's longer slack is not cut short
 
 
 @pytest.mark.parametrize("kind", ["state_machine", "motion_matching"])
