@@ -77,8 +77,8 @@ def main() -> None:
         return jax.vmap(one)(states)
 
     _, t = timed(searches, states)
-    rows = db.features.shape[0] * db.features.shape[1]
-    print(f"motion-matching search: {n / t:,.0f} queries/s ({rows} database rows x {db.features.shape[2]} features, {1e3 * t:.2f} ms per {n}-env search)")
+    db_rows = db.features.shape[0] * db.features.shape[1]
+    print(f"motion-matching search: {n / t:,.0f} queries/s ({db_rows} database rows x {db.features.shape[2]} features, {1e3 * t:.2f} ms per {n}-env search)")
 
     # The reference pose's measurement alone, JAX against the engine, in alternating rounds
     # (this machine's speed drifts by more than the difference between whole env steps).
@@ -108,7 +108,7 @@ def main() -> None:
     print("gathered: only the rows that ended reset and only the due rows search (`batching.where_due`, the default);")
     print("every row: every row resets and searches every step, then a select (`reset_share` and `batch_search_share` 1)")
     print("engine kin: gathered, with the reference pose's kinematics through the physics backend (how it ran before `ragdoll.kinematics`)")
-    rows = []
+    timed_rows = []
     for kind in CONTROLLERS:
         variants = (("gathered", None), ("every row", 1.0)) + ((("engine kin", None),) if kind != "playback" else ())
         for variant, share in variants:
@@ -128,12 +128,12 @@ def main() -> None:
             t0 = time.perf_counter()
             jax.block_until_ready(kinematic(refs))
             jax.block_until_ready(full(env_states, actions))
-            rows.append({"kind": kind, "variant": variant, "runs": ((kinematic, (refs,)), (full, (env_states, actions))), "compile": time.perf_counter() - t0})
+            timed_rows.append({"kind": kind, "variant": variant, "runs": ((kinematic, (refs,)), (full, (env_states, actions))), "compile": time.perf_counter() - t0})
     # Every variant once per round, rounds repeated: this machine's speed drifts by more than the
     # differences measured, so each ratio is taken within a round (then the median over rounds).
-    times = {(r["kind"], r["variant"]): [] for r in rows}
+    times = {(r["kind"], r["variant"]): [] for r in timed_rows}
     for _ in range(args.rounds):
-        for r in rows:
+        for r in timed_rows:
             spent = []
             for fn, fn_args in r["runs"]:
                 t0 = time.perf_counter()
@@ -142,7 +142,7 @@ def main() -> None:
             times[r["kind"], r["variant"]].append(spent)
     print(f"{args.rounds} rounds, each variant once per round; rates are medians over rounds, env / playback the median of each round's ratio")
     print(f"{'controller':>16s} {'variant':>10s} {'controller steps/s':>19s} {'env-steps/s':>12s} {'env / playback':>15s} {'compile s':>10s}")
-    for r in rows:
+    for r in timed_rows:
         t = np.asarray(times[r["kind"], r["variant"]])
         base = np.asarray(times["playback", "every row" if r["variant"] == "every row" else "gathered"])
         ratio = statistics.median(base[:, 1] / t[:, 1])
