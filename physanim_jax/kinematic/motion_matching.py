@@ -421,15 +421,14 @@ def rates(db: MotionDatabase, speed: jax.Array, frame_speed: jax.Array | None = 
 
 
 def _warped_trajectory(db: MotionDatabase, rate: jax.Array) -> jax.Array:
-    """[C, T, 4K] normalised trajectory features of every frame played at `rate` [C, T]: its
-    future positions and turns at the horizons scale with the rate (to first order)."""
+    """[4K, C, T] normalised trajectory features of every frame played at `rate` [C, T],
+    feature-major (`search`'s layout): its future positions and turns at the horizons scale
+    with the rate (to first order)."""
     start = db.trajectory_start
-    position = db.trajectory[..., :2] * rate[..., None, None]
-    turn = db.trajectory[..., 2] * rate[..., None]
-    direction = jnp.stack([jnp.cos(turn), jnp.sin(turn)], -1)
-    shape = rate.shape + (-1,)
-    raw = jnp.concatenate([position.reshape(shape), direction.reshape(shape)], -1)
-    return (raw - db.mean[start:]) / db.scale[start:]
+    position = jnp.moveaxis(db.trajectory[..., :2], (2, 3), (0, 1)) * rate  # [K, 2, C, T]
+    sin, cos = planar.sincos(jnp.moveaxis(db.trajectory[..., 2], 2, 0) * rate)  # [K, C, T]
+    raw = jnp.concatenate([position.reshape((-1,) + rate.shape), jnp.stack([cos, sin], 1).reshape((-1,) + rate.shape)])
+    return (raw - db.mean[start:, None, None]) / db.scale[start:, None, None]
 
 
 def search(
@@ -440,13 +439,19 @@ def search(
     less `continuing_bias`, seeds the best, so staying wins ties (unless `force`, e.g. at a clip end).
     With rate warping each frame's trajectory is compared as it would play for a command of
     `speed` (m/s). Returns (clip, frame, switched, the new frame's rate)."""
+    # Feature-major ([F, C, T]: the sum runs over the leading axis, each term a contiguous row of
+    # frames) and the warp's turns through `planar.sincos`: under vmap on XLA:CPU the frame-major
+    # sum and jnp.sin/cos made a due search 2.9x slower, for the same decisions.
+    features = jnp.moveaxis(db.features, -1, 0)
     if db.warps_rate:
         rate = rates(db, speed)
         start = db.trajectory_start
-        cost = jnp.sum(jnp.square(db.features[..., :start] - q[:start]), -1) + jnp.sum(jnp.square(_warped_trajectory(db, rate) - q[start:]), -1)
+        cost = jnp.sum(jnp.square(features[:start] - q[:start, None, None]), 0) + jnp.sum(
+            jnp.square(_warped_trajectory(db, rate) - q[start:, None, None]), 0
+        )
     else:
         rate = jnp.ones(db.features.shape[:2], jnp.float32)
-        cost = jnp.sum(jnp.square(db.features - q), -1)  # [C, T]
+        cost = jnp.sum(jnp.square(features - q[:, None, None]), 0)  # [C, T]
     length = cost.shape[1]
     distance = jnp.abs(jnp.arange(length) - frame)
     distance = jnp.where(db.library.cyclic[clip], jnp.minimum(distance, db.period[clip] - distance), distance)

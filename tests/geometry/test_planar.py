@@ -19,6 +19,15 @@ def test_wrap_lands_in_the_window_centred_where_asked():
     np.testing.assert_array_equal(np.asarray(planar.wrap(jnp.asarray(a, jnp.float32))), planar.wrap(a.astype(np.float32)))
 
 
+def test_sincos_matches_the_library_in_every_quadrant():
+    a = np.linspace(-40.0, 40.0, 400_001)
+    sin, cos = (np.asarray(x, np.float64) for x in jax.jit(planar.sincos)(jnp.asarray(a, jnp.float32)))
+    exact = a.astype(np.float32).astype(np.float64)  # the angle the float32 input holds
+    np.testing.assert_allclose(sin, np.sin(exact), atol=2e-7)
+    np.testing.assert_allclose(cos, np.cos(exact), atol=2e-7)
+    np.testing.assert_array_equal(planar.sincos(a), (np.sin(a), np.cos(a)))
+
+
 def test_compose_is_turn_then_move_and_inverse_undoes_it():
     rng = np.random.default_rng(0)
     a, b = rng.normal(size=(2, 16, 3))

@@ -94,6 +94,40 @@ def test_query_equal_to_a_frame_returns_that_frame(setup):
     assert int(c) != 1 or abs(int(f) - 5) > db.exclude_window
 
 
+def test_search_finds_the_nearest_frame_under_rate_warping(setup):
+    """The search's costs (feature-major, `planar.sincos`) against the plain float64 distance to
+    every frame's features with its trajectory warped to the query's speed (NumPy, frame-major)."""
+    _, _, db = setup
+    rng = np.random.default_rng(4)
+    clips, frames = np.nonzero(np.asarray(db.candidate))
+    pick = rng.choice(len(clips), 256)
+    q = np.asarray(db.features)[clips[pick], frames[pick]] + rng.normal(0.0, 0.3, (256, db.features.shape[-1]))
+    speed = rng.uniform(0.5, 4.0, 256)
+    playing = (clips[pick] + 1) % len(CLIPS)  # at frame 0, forced to leave: staying never wins
+    found = jax.jit(jax.vmap(lambda q, c, v: search(db, q, c, jnp.int32(0), jnp.bool_(True), v)))(
+        jnp.asarray(q, jnp.float32), jnp.asarray(playing, jnp.int32), jnp.asarray(speed, jnp.float32)
+    )
+    f, traj, frame_speed = (np.asarray(a, np.float64) for a in (db.features, db.trajectory, db.speed))
+    mean, scale, start = np.asarray(db.mean, np.float64), np.asarray(db.scale, np.float64), db.trajectory_start
+    lo, hi = db.config.rate_range
+    rate = np.where(frame_speed >= 0.3, np.clip(speed[:, None, None] / np.maximum(frame_speed, 1e-9), lo, hi), 1.0)  # [Q, C, T]
+    turn = traj[..., 2] * rate[..., None]
+    position, direction = traj[..., :2] * rate[..., None, None], np.stack([np.cos(turn), np.sin(turn)], -1)
+    warped = np.concatenate([position.reshape(rate.shape + (-1,)), direction.reshape(rate.shape + (-1,))], -1)
+    features = np.concatenate([np.broadcast_to(f[..., :start], rate.shape + (start,)), (warped - mean[start:]) / scale[start:]], -1)
+    cost = np.sum(np.square(features - q[:, None, None]), -1)
+    t = np.arange(f.shape[1])
+    near = (np.arange(len(CLIPS))[:, None] == playing[:, None, None]) & (np.minimum(t, np.asarray(db.period)[:, None] - t) <= db.exclude_window)
+    cost = np.where(np.asarray(db.candidate) & ~near, cost, np.inf).reshape(256, -1)
+    ranked = np.sort(cost, -1)
+    clear = ranked[:, 1] - ranked[:, 0] > 1e-3 * ranked[:, 0]  # float32 rounding decides near-ties only
+    assert clear.mean() > 0.9
+    best = np.unravel_index(np.argmin(cost, -1), f.shape[:2])
+    np.testing.assert_array_equal(np.asarray(found[0])[clear], best[0][clear])
+    np.testing.assert_array_equal(np.asarray(found[1])[clear], best[1][clear])
+    np.testing.assert_allclose(np.asarray(found[3]), rate[np.arange(256), best[0], best[1]], rtol=1e-5)
+
+
 def test_desired_trajectory_converges_to_the_command():
     halflife = MatchingConfig().trajectory_halflife
     traj = Trajectory(jnp.array([1.0, 0.0]), jnp.zeros(2), jnp.float32(0.0), jnp.float32(0.0))
