@@ -18,14 +18,10 @@ from shared_data import DATA
 RUNTIME = Path(__file__).resolve().parents[2] / "examples" / "engine_runtime" / "runtime.py"
 SECONDS = 4.0
 TOLERANCE = 1e-4
-"""Max |qpos difference| over SECONDS from frame 0 (measured: 2.6e-6 for the CMU walk, 1.1e-6 for
-the DeepMimic walk: ONNX against JAX and float64 against float32 observations, grown by a falling,
-barely trained ragdoll)."""
-TRANSIENT = 5e-3
-"""What one event may add for a few steps before the runs come back under TOLERANCE: on the
-tiny CMU walk run (trained with the heading term) a hinge (qpos 19) went from 7e-6 to 2.0e-3 over
-steps 76-84 of 120 and back to 9e-5 by step 89, a servo near its torque cap or a contact
-flipping on a 1e-6 difference. The trained policy's runs are held to TOLERANCE throughout."""
+"""Max |qpos difference| over SECONDS from frame 0, or up to where a barely trained run's episode
+fails (measured: under 6e-7 to its failure for the tiny CMU and DeepMimic walk runs: ONNX against
+JAX and float64 against float32 observations)."""
+
 DEEPMIMIC = DATA / "deepmimic"
 TRAINED = Path(__file__).resolve().parents[1] / "data" / "trained" / "deepmimic_walk"
 """A trained run's last checkpoint (tests/data/LICENSES.md): the DeepMimic walk and its mirror,
@@ -104,8 +100,16 @@ def test_runtime_reproduces_play(character, request):
     assert qpos.shape == played.simulated_qpos.shape
     error = np.abs(qpos - played.simulated_qpos).max(axis=1)
     np.testing.assert_array_equal(qpos[0], played.simulated_qpos[0])
-    assert error.max() < TRANSIENT, f"first step over {TRANSIENT}: {int(np.argmax(error > TRANSIENT))}, max {error.max():.2e}"
-    assert error[-1] < TOLERANCE, f"the runs end {error[-1]:.2e} apart"
+    # These runs are barely trained: the episode fails (where training would reset it) within a
+    # second and the ragdoll falls on, lying in contact, where a 1e-6 difference flips a contact
+    # and grows chaotically (the tiny CMU walk run: under 6e-7 to its failure at step 26 and
+    # 1.4e-5 at step 75, then 2e-3 and back on one machine, 0.17 and not back on another). So
+    # the runs are compared up to the failure; the trained policy's are held to TOLERANCE for
+    # all SECONDS (test_runtime_reproduces_play_of_a_trained_policy).
+    upto = len(error) if played.failed_at is None else played.failed_at + 1
+    assert upto > 15, f"only {upto} steps before the failure to compare"
+    assert error[:upto].max() < TOLERANCE, f"first step over {TOLERANCE}: {int(np.argmax(error > TOLERANCE))}, max {error[:upto].max():.2e}"
+    assert np.isfinite(qpos).all()
 
 
 @pytest.fixture(scope="module")
