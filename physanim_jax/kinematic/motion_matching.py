@@ -441,7 +441,7 @@ def search(
     `speed` (m/s). Returns (clip, frame, switched, the new frame's rate)."""
     # Feature-major ([F, C, T]: the sum runs over the leading axis, each term a contiguous row of
     # frames) and the warp's turns through `planar.sincos`: under vmap on XLA:CPU the frame-major
-    # sum and jnp.sin/cos made a due search 2.9x slower, for the same decisions.
+    # sum and jnp.sin/cos made a due search 2.4x slower (2.36 against 0.98 ms per 512 rows), for the same decisions.
     features = jnp.moveaxis(db.features, -1, 0)
     if db.warps_rate:
         rate = rates(db, speed)
