@@ -108,7 +108,7 @@ def test_runtime_reproduces_play(character, request):
     # all SECONDS (test_runtime_reproduces_play_of_a_trained_policy).
     upto = len(error) if played.failed_at is None else played.failed_at + 1
     assert upto > 15, f"only {upto} steps before the failure to compare"
-    assert error[:upto].max() < TOLERANCE, f"first step over {TOLERANCE}: {int(np.argmax(error > TOLERANCE))}, max {error[:upto].max():.2e}"
+    assert error[:upto].max() < TOLERANCE, f"first step over {TOLERANCE}: {int(np.argmax(error[:upto] > TOLERANCE))}, max {error[:upto].max():.2e}"
     assert np.isfinite(qpos).all()
 
 

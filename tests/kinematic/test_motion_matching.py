@@ -11,6 +11,7 @@ from shared_data import DATA
 from physanim_jax.kinematic import PlaybackState, make_clip_library, playback_pose, playback_step
 from physanim_jax.kinematic.joystick import Trajectory, command, predict, spring_velocity, trajectory_step
 from physanim_jax.kinematic.motion_matching import (
+    MIN_CLIP_SPEED,
     MatchingConfig,
     build_database,
     make_motion_matching,
@@ -110,7 +111,7 @@ def test_search_finds_the_nearest_frame_under_rate_warping(setup):
     f, traj, frame_speed = (np.asarray(a, np.float64) for a in (db.features, db.trajectory, db.speed))
     mean, scale, start = np.asarray(db.mean, np.float64), np.asarray(db.scale, np.float64), db.trajectory_start
     lo, hi = db.config.rate_range
-    rate = np.where(frame_speed >= 0.3, np.clip(speed[:, None, None] / np.maximum(frame_speed, 1e-9), lo, hi), 1.0)  # [Q, C, T]
+    rate = np.where(frame_speed >= MIN_CLIP_SPEED, np.clip(speed[:, None, None] / np.maximum(frame_speed, 1e-9), lo, hi), 1.0)  # [Q, C, T]
     turn = traj[..., 2] * rate[..., None]
     position, direction = traj[..., :2] * rate[..., None, None], np.stack([np.cos(turn), np.sin(turn)], -1)
     warped = np.concatenate([position.reshape(rate.shape + (-1,)), direction.reshape(rate.shape + (-1,))], -1)
